@@ -234,72 +234,87 @@ def _backward(p: Problem, D, U, phi_x, phi_xx, mu, kprev, cfg: SolverConfig):
     Written on z = (x, u): F = [f_x f_u], Q_z = c_z + F' V_x, Q_zz = c_zz + F' V_xx F, and the value
     update V_x = G'(Q_z + Q_zz e), V_xx = G' Q_zz G with G = [I; K], e = [0; k] (the same as
     Tassa's formulas; the regularised Q_uu, Q_ux are used only for the gains).
+
+    The recursion runs on the trajectory-last layout (N, ..., B): every small matrix product is
+    one broadcast multiply and one sum over contiguous length-B rows, so the cost of a step
+    grows with the batch size B at full numpy speed instead of one tiny matmul per trajectory.
     """
     B, N, m = U.shape
     n = p.n
     nz = n + m
-    F = np.concatenate([D.A, D.Bu], axis=3)  # (B, N, n, nz)
-    FT = np.ascontiguousarray(np.swapaxes(F, 2, 3))  # (B, N, nz, n)
-    cz = np.concatenate([D.cx, D.cu], axis=2)[..., None]  # (B, N, nz, 1)
-    czz = np.empty((B, N, nz, nz))
-    czz[:, :, :n, :n] = D.cxx
-    czz[:, :, n:, n:] = D.cuu
-    czz[:, :, n:, :n] = D.cux
-    czz[:, :, :n, n:] = np.swapaxes(D.cux, 2, 3)
+    F = np.empty((N, n, nz, B))
+    F[:, :, :n] = D.A.transpose(1, 2, 3, 0)
+    F[:, :, n:] = D.Bu.transpose(1, 2, 3, 0)
+    cz = np.empty((N, nz, B))
+    cz[:, :n] = D.cx.transpose(1, 2, 0)
+    cz[:, n:] = D.cu.transpose(1, 2, 0)
+    czz = np.empty((N, nz, nz, B))
+    czz[:, :n, :n] = D.cxx.transpose(1, 2, 3, 0)
+    czz[:, n:, n:] = D.cuu.transpose(1, 2, 3, 0)
+    czz[:, n:, :n] = D.cux.transpose(1, 2, 3, 0)
+    czz[:, :n, n:] = D.cux.transpose(1, 3, 2, 0)
     use_mu = bool(np.any(mu > 0))
     if use_mu:
-        R = mu[:, None, None, None] * (FT[:, :, n:, :] @ F)  # (B, N, m, nz): mu f_u' [f_x f_u]
-    lo_all = p.u_low - U
-    hi_all = p.u_high - U
-    k_all = np.empty((B, N, m))
-    K_all = np.empty((B, N, m, n))
-    Qu_all = np.empty((B, N, m))
-    Quu_all = np.empty((B, N, m, m))
-    G = np.zeros((B, nz, n))
-    G[:, np.arange(n), np.arange(n)] = 1.0
-    Vx = phi_x[:, :, None]
-    Vxx = phi_xx
+        # mu f_u' [f_x f_u]: (N, m, nz, B)
+        R = mu * (F[:, :, n:, None, :] * F[:, :, None, :, :]).sum(axis=1)
+    lo_all = (p.u_low - U).transpose(1, 2, 0)  # (N, m, B)
+    hi_all = (p.u_high - U).transpose(1, 2, 0)
+    kprev_t = kprev.transpose(1, 0, 2) if m > 1 else None  # (N, B, m)
+    k_all = np.empty((N, m, B))
+    K_all = np.empty((N, m, n, B))
+    Qu_all = np.empty((N, m, B))
+    Quu_all = np.empty((N, m, m, B))
+    Vx = np.ascontiguousarray(phi_x.T)  # (n, B)
+    Vxx = np.ascontiguousarray(phi_xx.transpose(1, 2, 0))  # (n, n, B)
+    eye_m = np.eye(m)
     for k in range(N - 1, -1, -1):
-        Fk = F[:, k]
-        FTk = FT[:, k]
-        Qz = cz[:, k] + FTk @ Vx  # (B, nz, 1)
-        Qzz = czz[:, k] + FTk @ (Vxx @ Fk)  # (B, nz, nz)
-        Qu = Qz[:, n:, 0]
-        Quu = Qzz[:, n:, n:]
-        Qux = Qzz[:, n:, :n]
+        Fk = F[k]
+        Qz = cz[k] + (Fk * Vx[:, None]).sum(axis=0)  # (nz, B)
+        VF = (Vxx[:, :, None] * Fk[None]).sum(axis=1)  # (n, nz, B)
+        Qzz = czz[k] + (Fk[:, :, None] * VF[:, None]).sum(axis=0)  # (nz, nz, B)
+        Qu = Qz[n:]
+        Quu = Qzz[n:, n:]
+        Qux = Qzz[n:, :n]
         if use_mu:
-            Rk = R[:, k]
-            Quu_r = Quu + Rk[:, :, n:]
-            Qux_r = Qux + Rk[:, :, :n]
+            Rk = R[k]
+            Quu_r = Quu + Rk[:, n:]
+            Qux_r = Qux + Rk[:, :n]
         else:
             Quu_r, Qux_r = Quu, Qux
+        lo, hi = lo_all[k], hi_all[k]
         if m == 1:
-            h = np.maximum(Quu_r[:, :, 0], 1e-12)
-            kk = np.clip(-Qu / h, lo_all[:, k], hi_all[:, k])
-            free = (kk > lo_all[:, k]) & (kk < hi_all[:, k])
-            K = (-Qux_r / h[:, :, None]) * free[:, :, None]
+            h = np.maximum(Quu_r[0, 0], 1e-12)
+            kk = np.minimum(np.maximum(-Qu[0] / h, lo[0]), hi[0])
+            free = (kk > lo[0]) & (kk < hi[0])
+            K = (Qux_r[0] * (np.where(free, -1.0, 0.0) / h))[None]  # (1, n, B)
+            kk = kk[None]
         else:
-            Quu_r = 0.5 * (Quu_r + np.swapaxes(Quu_r, 1, 2))
+            Hq = np.ascontiguousarray(Quu_r.transpose(2, 0, 1))
+            Hq = 0.5 * (Hq + np.swapaxes(Hq, 1, 2))
             # more actions than states (magman) or no action cost: Q_uu is singular; a tiny
             # relative ridge keeps the projected Newton steps defined
-            dg = np.einsum("bii->bi", Quu_r)
+            dg = np.einsum("bii->bi", Hq)
             ridge = 1e-9 * np.abs(dg).max(axis=1) + 1e-12
-            Quu_r = Quu_r + ridge[:, None, None] * np.eye(m)
-            kk, free, Hf = box_qp(Quu_r, Qu, lo_all[:, k], hi_all[:, k], kprev[:, k], cfg.qp_iterations)
-            K = -np.linalg.solve(Hf, Qux_r * free[:, :, None])
-        k_all[:, k] = kk
-        K_all[:, k] = K
-        Qu_all[:, k] = Qu
-        Quu_all[:, k] = Quu
-        G[:, n:, :] = K
-        GT = np.swapaxes(G, 1, 2)
-        Vx = GT @ (Qz + Qzz[:, :, n:] @ kk[:, :, None])
-        Vxx = GT @ Qzz @ G
-        Vxx = 0.5 * (Vxx + np.swapaxes(Vxx, 1, 2))
-    dV = np.stack([np.einsum("bki,bki->b", k_all, Qu_all),
-                   0.5 * np.einsum("bki,bkij,bkj->b", k_all, Quu_all, k_all)], axis=1)
-    gn = np.mean(np.max(np.abs(k_all) / (np.abs(U) + 1.0), axis=2), axis=1)
-    return k_all, K_all, dV, gn
+            Hq = Hq + ridge[:, None, None] * eye_m
+            kq, free, Hf = box_qp(Hq, np.ascontiguousarray(Qu.T), np.ascontiguousarray(lo.T),
+                                  np.ascontiguousarray(hi.T), kprev_t[k], cfg.qp_iterations)
+            Kq = -np.linalg.solve(Hf, Qux_r.transpose(2, 0, 1) * free[:, :, None])  # (B, m, n)
+            K = np.ascontiguousarray(Kq.transpose(1, 2, 0))
+            kk = np.ascontiguousarray(kq.T)
+        k_all[k] = kk
+        K_all[k] = K
+        Qu_all[k] = Qu
+        Quu_all[k] = Quu
+        w = Qz + (Qzz[:, n:] * kk[None]).sum(axis=1)  # (nz, B)
+        Vx = w[:n] + (K * w[n:, None]).sum(axis=0)  # (n, B)
+        QG = Qzz[:, :n] + (Qzz[:, n:, None] * K[None]).sum(axis=1)  # (nz, n, B)
+        Vxx = QG[:n] + (K[:, :, None] * QG[n:, None]).sum(axis=0)  # (n, n, B)
+        Vxx = 0.5 * (Vxx + Vxx.transpose(1, 0, 2))
+    dV = np.stack([(k_all * Qu_all).sum(axis=(0, 1)),
+                   0.5 * (k_all[:, :, None] * Quu_all * k_all[:, None, :]).sum(axis=(0, 1, 2))], axis=1)
+    kB = k_all.transpose(2, 0, 1)  # (B, N, m)
+    gn = np.mean(np.max(np.abs(kB) / (np.abs(U) + 1.0), axis=2), axis=1)
+    return np.ascontiguousarray(kB), np.ascontiguousarray(K_all.transpose(3, 0, 1, 2)), dV, gn
 
 
 def _forward(p: Problem, x0, X, U, kff, K, alphas):

@@ -60,6 +60,32 @@ def fused_step(env, max_states: int = 6):
     return f
 
 
+_JAC_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def fused_step_jacobians(env, max_states: int = 6):
+    """The raw RK4 step and its exact Jacobians (d/dx, d/du by sympy differentiation of the
+    composed RK4 stages) compiled into one numpy function of the rows (x_0..x_{n-1},
+    u_0..u_{m-1}) -> [x_next rows (n), df/dx rows (n*n, row-major), df/du rows (n*m)] (shared
+    subexpressions; constant entries come back as numbers); None for envs with more than
+    ``max_states`` states (the expressions grow too large) -- they use
+    ``env.symbolic.step_with_jacobians``. Cached per env."""
+    if env.n_states > max_states:
+        return None
+    try:
+        return _JAC_CACHE[env]
+    except KeyError:
+        pass
+    import sympy
+
+    S = env.symbolic
+    f = sympy.Matrix(S.rk4_step)
+    exprs = list(f) + list(f.jacobian(S.x)) + list(f.jacobian(S.u))
+    fun = sympy.lambdify(list(S.x) + list(S.u), exprs, modules="numpy", cse=True)
+    _JAC_CACHE[env] = fun
+    return fun
+
+
 def _reward_hessian(env):
     """Compiled Hessian of rho w.r.t. z = (x, u, xn): (B, 2n+m, 2n+m); cached per env."""
     try:
@@ -126,6 +152,7 @@ class Problem:
         self._fast = type(env).dynamics_t is not Env.dynamics_t and env.config.substeps >= 1
         self._h = env.dt / env.config.substeps
         self._fused = fused_step(env) if fused else None
+        self._fused_jac = fused_step_jacobians(env) if fused else None
 
     # --- dynamics ------------------------------------------------------------------------------
     def _post(self, X: np.ndarray, raw: np.ndarray) -> np.ndarray:
@@ -180,16 +207,31 @@ class Problem:
 
     def dynamics_jacobians(self, X: np.ndarray, U: np.ndarray, Xnext: np.ndarray):
         """(A (M, n, n), Bu (M, n, m)) at M = len(X) transitions; post_step corrections applied."""
-        raw, A, Bu = self.env.symbolic.step_with_jacobians(X, U, "rk4")
-        A = np.array(A, copy=True)
-        Bu = np.array(Bu, copy=True)
+        n, m = self.n, self.m
+        if self._fused_jac is not None:
+            M = len(X)
+            rows = self._fused_jac(*np.ascontiguousarray(X.T), *np.ascontiguousarray(U.T))
+            out = np.empty((n + n * n + n * m, M))
+            for i, r in enumerate(rows):
+                out[i] = r  # constants broadcast
+            raw = out[:n].T
+            A = np.ascontiguousarray(out[n:n + n * n].T).reshape(M, n, n)
+            Bu = np.ascontiguousarray(out[n + n * n:].T).reshape(M, n, m)
+        else:
+            raw, A, Bu = self.env.symbolic.step_with_jacobians(X, U, "rk4")
+            A = np.array(A, copy=True)
+            Bu = np.array(Bu, copy=True)
         if self._custom_post:
-            changed = (Xnext != raw) & ~self.wrap_mask
+            # which entries post_step changes, decided on this raw step itself: the caller's
+            # Xnext may come from a differently compiled (fused) step and differ from raw in the
+            # last bits everywhere, which must not read as "held at a rail stop"
+            post = self._post(X, raw)
+            changed = (post != raw) & ~self.wrap_mask
             if changed.any():
                 b, d = np.nonzero(changed)
                 A[b, d, :] = 0.0
                 Bu[b, d, :] = 0.0
-                frozen = Xnext[b, d] == X[b, d]
+                frozen = post[b, d] == X[b, d]
                 A[b[frozen], d[frozen], d[frozen]] = 1.0
         return A, Bu
 
@@ -288,6 +330,13 @@ def psd_project(H: np.ndarray, floor: float = 0.0) -> np.ndarray:
         # diagonally dominant with non-negative diagonal -> PSD already
         off = np.abs(H).sum(axis=-1) - np.abs(w_diag)
         need = ~np.all(w_diag - off >= floor, axis=-1)
+        # diagonal matrices (separable costs: the chapter 5 rewards): clip the diagonal
+        diag = need & np.all(off == 0.0, axis=-1)
+        if diag.any():
+            H = H.copy()
+            di = np.arange(d)
+            H[np.nonzero(diag)[0][:, None], di, di] = np.maximum(w_diag[diag], floor)
+            need &= ~diag
     if need.any():
         w, V = np.linalg.eigh(H[need])
         w = np.maximum(w, floor)
