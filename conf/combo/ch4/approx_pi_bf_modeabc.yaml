@@ -1,0 +1,19 @@
+# @package _global_
+# Algorithm 6 (approximate policy iteration) as the learner, issue 5: regressor=fuzzy_bf and
+# fitter=modeabc inside every iteration on 31x31 sample states of the pendulum (use with
+# bench=table4_1/pendulum; the V goes straight to the deriver, no fuzzy V-iteration).
+defaults:
+  - override /learner: approx_pi
+learner:
+  regressor: fuzzy_bf
+  regressor_config:
+    counts: [21, 21]
+  max_iterations: 100
+  fitter: modeabc
+  fitter_config:
+    omega: -0.001  # Table 4.1
+  states: grid
+  counts: [31, 31]
+seed: ${replicate}
+meta:
+  method: API_BFs_ModeABC

@@ -1,0 +1,31 @@
+# @package _global_
+# Algorithm 6 (approximate policy iteration) as the learner, issue 5: regressor=sngp and
+# fitter=modeabc inside every iteration on 21x21 sample states of the pendulum (use with
+# bench=table4_1/pendulum; the V goes straight to the deriver, no fuzzy V-iteration).
+defaults:
+  - override /learner: approx_pi
+learner:
+  regressor: sngp
+  regressor_config:
+    # Table 4.1 functions and depth; a much smaller budget per iteration than the one-shot fit
+    # of combo=ch4/sngp_* (every iteration continues from the previous population, warm start):
+    # 50 generations or 20 s, whichever comes first (time-stopped fits are not bit-reproducible)
+    version: v2
+    population_size: 500
+    tail_functions: [add, sub, mul, square, cube, bent_general, logistic3]
+    max_depth: 5
+    max_features: 30
+    generations: 50
+    time_budget_s: 20
+    epochs: 1
+    threads: 1
+    log_interval_s: null
+  max_iterations: 8
+  fitter: modeabc
+  fitter_config:
+    omega: -0.001  # Table 4.1
+  states: grid
+  counts: [21, 21]  # 441 samples (ModeABC's LP grows with N; Table 4.1 uses 31x31 for one fit)
+seed: ${replicate}
+meta:
+  method: API_SNGP_ModeABC

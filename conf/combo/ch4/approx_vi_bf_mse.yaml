@@ -1,0 +1,19 @@
+# @package _global_
+# Algorithm 6 (approximate V-iteration) as the learner, issue 5: regressor=fuzzy_bf and
+# fitter=mse inside every iteration on 31x31 sample states of the pendulum (use with
+# bench=table4_1/pendulum; the V goes straight to the deriver, no fuzzy V-iteration).
+defaults:
+  - override /learner: approx_vi
+learner:
+  regressor: fuzzy_bf
+  regressor_config:
+    counts: [21, 21]
+  max_iterations: 400
+  fitter: mse
+  fitter_config:
+    target: value
+  states: grid
+  counts: [31, 31]
+seed: ${replicate}
+meta:
+  method: AVI_BFs_MSE

@@ -1,0 +1,32 @@
+# @package _global_
+# Algorithm 6 (approximate V-iteration) as the learner, issue 5: regressor=sngp and
+# fitter=mse inside every iteration on 21x21 sample states of the pendulum (use with
+# bench=table4_1/pendulum; the V goes straight to the deriver, no fuzzy V-iteration).
+defaults:
+  - override /learner: approx_vi
+learner:
+  regressor: sngp
+  regressor_config:
+    # Table 4.1 functions and depth; a much smaller budget per iteration than the one-shot fit
+    # of combo=ch4/sngp_* (every iteration continues from the previous population, warm start):
+    # 20 generations or 5 s, whichever comes first (time-stopped fits are not bit-reproducible);
+    # more, shorter iterations than approx_pi: V-iteration needs many backups from V_0 = 0
+    version: v2
+    population_size: 500
+    tail_functions: [add, sub, mul, square, cube, bent_general, logistic3]
+    max_depth: 5
+    max_features: 30
+    generations: 20
+    time_budget_s: 5
+    epochs: 1
+    threads: 1
+    log_interval_s: null
+  max_iterations: 25
+  fitter: mse
+  fitter_config:
+    target: value
+  states: grid
+  counts: [21, 21]  # 441 samples, as the approx_pi SNGP combos
+seed: ${replicate}
+meta:
+  method: AVI_SNGP_MSE
