@@ -97,7 +97,7 @@ def test_report_md_links_and_latex(sweep):
     assert len(links) >= 10
     for link in links:
         assert (out / link).is_file(), link
-    assert "$$" in text and "P(x1, x2) =" in text  # the proxy-function in LaTeX
+    assert "$$" in text and "P(x_{1}, x_{2}) =" in text  # the proxy-function in LaTeX
     for kind in ("trajectories", "coverage_map", "time_series", "V_surface"):
         assert any(f"figures/{kind}_" in l for l in links), kind
     assert "figures/returns_by_method.png" in links

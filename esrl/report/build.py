@@ -162,9 +162,11 @@ def _name_runs(runs: list[Run], root: Path) -> None:
             continue
         one_sweep = len({r.job_dir.parent for r in group}) == 1
         common = set.intersection(*(set(r.overrides) for r in group))
-        for r in group:
-            extra = [o for o in r.overrides if o not in common and not o.startswith(("hydra.", "deriver="))]
-            r.name = f"{label} [{', '.join(extra)}]" if one_sweep and extra else f"{label} ({_rel(r.job_dir, root)})"
+        extras = [", ".join(o for o in r.overrides if o not in common and not o.startswith(("hydra.", "deriver=")))
+                  for r in group]
+        by_overrides = one_sweep and all(extras) and len(set(extras)) == len(extras)
+        for r, extra in zip(group, extras):
+            r.name = f"{label} [{extra}]" if by_overrides else f"{label} ({_rel(r.job_dir, root)})"
     seen: dict[str, int] = {}
     for r in runs:
         if sum(x.name == r.name for x in runs) > 1:  # still ambiguous: name the job directory
@@ -453,8 +455,9 @@ def build_report(path: str | Path, out_dir: str | Path | None = None, *, baselin
         gsec = Section("Figures across runs")
         ordered = sorted(runs, key=lambda r: (r.benchmark, _method_order(r.label), r.name))
         p = figs.return_distributions(ordered, fig_dir / "returns_by_method.png")
-        gsec.body += ["Return distributions per method (as Figure 4.5: one box per run, every "
-                      "trajectory a dot):", "", f"![returns by method](figures/{p.name})", ""]
+        what = ("Return distributions per method (as Figure 4.5: one box per run, every trajectory a dot):"
+                if len(ordered) > 1 else "Distribution of the trajectory returns:")
+        gsec.body += [what, "", f"![returns by method](figures/{p.name})", ""]
         p = figs.fitness_vs_median_return(ordered, fig_dir / "fitness_vs_median_return.png")
         if p is not None:
             gsec.body += ["Fitted models: fitness against the median return (Figure 4.5):", "",
@@ -509,7 +512,9 @@ def _run_section(r: Run, root: Path, fig_dir: Path, figs, notes: list[str]) -> S
         if tex is not None:
             tex_file = fig_dir.parent / f"model_{r.slug}.tex"
             _write_text(tex_file, tex + "\n")
-            lhs = f"{what_v[0]}({', '.join(data.symbolic.variable_names)})"
+            import sympy
+
+            lhs = f"{what_v[0]}({', '.join(sympy.latex(v) for v in data.symbolic.symbols)})"
             names = data.state_names
             where = (" with " + ", ".join(f"{v} = {s}" for v, s in zip(data.symbolic.variable_names, names))
                      if len(names) == data.symbolic.n_vars and list(names) != list(data.symbolic.variable_names) else "")
