@@ -175,9 +175,10 @@ def box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.
 class _AL:
     """Augmented-Lagrangian terms of one batch: multipliers and penalties per trajectory."""
 
-    def __init__(self, problem: Problem, B: int, rho0: np.ndarray):
+    def __init__(self, problem: Problem, B: int, rho0: np.ndarray, live: np.ndarray | None = None):
         p = problem
         self.p = p
+        self.live = live  # (B, N) steps inside each trajectory's own horizon, or None (all)
         self.nu = np.zeros((B, p.n))
         self.lam = np.zeros((B, p.N, p.n_box))
         self.rho = np.array(rho0, dtype=np.float64)  # (B,)
@@ -188,13 +189,21 @@ class _AL:
         self.G2 = self.G ** 2
         self.inv_span = 1.0 / p.span
 
+    def box(self, X, idx):
+        """Box residual of x_1..x_N (len(idx), N, 2 nb); states past a trajectory's own horizon
+        (frozen copies of its final state) count as strictly inside."""
+        g = self.p.box_residual(X[:, 1:])
+        if self.live is not None:
+            g = np.where(self.live[idx][:, :, None], g, -1.0)
+        return g
+
     def objective(self, X, c, idx):
         """Augmented cost (len(idx),) of trajectories X (len(idx), N+1, n) with stage costs c."""
         p = self.p
         rho = self.rho[idx]
         J = c.sum(axis=1)
         if p.n_box:
-            g = p.box_residual(X[:, 1:])
+            g = self.box(X, idx)
             lam = self.lam[idx]
             s = np.maximum(0.0, lam + rho[:, None, None] * g)
             J = J + ((s ** 2 - lam ** 2).sum(axis=(1, 2))) / (2.0 * rho)
@@ -210,7 +219,7 @@ class _AL:
         phi_x = np.zeros((Bn, p.n))
         phi_xx = np.zeros((Bn, p.n, p.n))
         if p.n_box:
-            g = p.box_residual(X[:, 1:])
+            g = self.box(X, idx)
             s = np.maximum(0.0, self.lam[idx] + rho[:, None, None] * g)  # (B, N, nb)
             act = (s > 0) * rho[:, None, None]
             gx = s @ self.G  # (B, N, n)
@@ -317,7 +326,7 @@ def _backward(p: Problem, D, U, phi_x, phi_xx, mu, kprev, cfg: SolverConfig):
     return np.ascontiguousarray(kB), np.ascontiguousarray(K_all.transpose(3, 0, 1, 2)), dV, gn
 
 
-def _forward(p: Problem, x0, X, U, kff, K, alphas):
+def _forward(p: Problem, x0, X, U, kff, K, alphas, live=None):
     """Closed-loop rollouts for every alpha: (Xn (B, A, N+1, n), Un (B, A, N, m)).
 
     Works on transposed (n, B*A) arrays (one contiguous row per state variable)."""
@@ -337,26 +346,48 @@ def _forward(p: Problem, x0, X, U, kff, K, alphas):
     Un = np.empty((N, m, BA))
     x = np.ascontiguousarray(np.repeat(x0, A, axis=0).T)
     Xn[0] = x
+    lv = None if live is None else np.ascontiguousarray(np.repeat(live, A, axis=0).T)  # (N, B*A)
     for k in range(N):
         dx = x - Xt[k]
         u = ubt[k] + (Kt[k] * dx[None]).sum(axis=1)
         np.clip(u, lo, hi, out=u)
         Un[k] = u
-        x = p.step_t(x, u)
+        xn = p.step_t(x, u)
+        x = xn if lv is None or lv[k].all() else np.where(lv[k], xn, x)
         Xn[k + 1] = x
     Xn = Xn.transpose(2, 0, 1).reshape(B, A, N + 1, n)
     Un = Un.transpose(2, 0, 1).reshape(B, A, N, m)
     return Xn, Un
 
 
+def _rollout(p: Problem, x0: np.ndarray, U: np.ndarray, live: np.ndarray | None) -> np.ndarray:
+    if live is None:
+        return p.rollout(x0, U)
+    B, N = U.shape[:2]
+    X = np.empty((B, N + 1, p.n))
+    X[:, 0] = x0
+    for k in range(N):
+        X[:, k + 1] = np.where(live[:, k, None], p.step(X[:, k], U[:, k]), X[:, k])
+    return X
+
+
 def solve(problem: Problem, x0: np.ndarray, U0: np.ndarray, cfg: SolverConfig | None = None,
-          group: np.ndarray | None = None, prune_factor: float | None = None) -> SolveResult:
+          group: np.ndarray | None = None, prune_factor: float | None = None,
+          horizons: np.ndarray | None = None, cost_cap: np.ndarray | None = None) -> SolveResult:
     """Solve problem (5.2) for a batch: x0 (B, n) and initial control guesses U0 (B, N, m).
 
     ``group`` (B,) ints and ``prune_factor``: trajectories of the same group are different starts
     of the same initial state; once one of them has finished with status ok and cost C, any other
     still running whose true cost exceeds ``prune_factor * C`` after a multiplier update is
     stopped (status ``pruned``). Pruning never touches a finished trajectory.
+
+    ``horizons`` (B,) ints in [1, problem.N]: trajectory b has its own horizon N_b (several
+    horizons in one batch, one Python loop over the steps for all of them): its steps k >= N_b
+    are frozen (x_{k+1} = x_k, cost 0, no constraints), so X[b, N_b:] repeat x_{N_b}, the
+    terminal condition applies to x_{N_b} and the returned cost is that of the N_b steps.
+    U[b, N_b:] are the goal action. ``cost_cap`` (B,): a trajectory whose true cost exceeds its
+    cap after a multiplier update is stopped (status ``pruned``): the constrained optimum
+    would cost even more (e.g. a horizon probe that cannot beat the reference cost).
     """
     cfg = cfg or SolverConfig()
     p = problem
@@ -365,11 +396,29 @@ def solve(problem: Problem, x0: np.ndarray, U0: np.ndarray, cfg: SolverConfig | 
     B, N, m = U.shape
     if N != p.N or x0.shape != (B, p.n):
         raise ValueError(f"x0 {x0.shape} / U0 {U.shape} do not fit the problem (N = {p.N}, n = {p.n})")
-    X = p.rollout(x0, U)
-    c = p.stage_costs(X, U)
+    live = None
+    if horizons is not None:
+        horizons = np.asarray(horizons, dtype=int)
+        if horizons.shape != (B,) or horizons.min() < 1 or horizons.max() > N:
+            raise ValueError(f"horizons must be (B,) = ({B},) ints in [1, {N}]")
+        if horizons.min() < N:
+            live = np.arange(N)[None, :] < horizons[:, None]  # (B, N)
+            ug = np.clip(np.asarray(p.env.goal_action, dtype=np.float64), p.u_low, p.u_high)
+            U[~live] = ug
+    dead = None if live is None else ~live
+    N_own = np.full(B, N) if live is None else horizons
+
+    def costs(Xs, Us, ids):
+        cs = p.stage_costs(Xs, Us)
+        return cs if live is None else np.where(live[ids], cs, 0.0)
+
+    X = _rollout(p, x0, U, live)
+    c = costs(X, U, np.arange(B))
     with np.errstate(invalid="ignore"):
         c_mean = np.where(np.isfinite(c).all(axis=1), np.abs(c).mean(axis=1), 1.0)
-    al = _AL(p, B, cfg.rho_init * (1.0 + c_mean))
+    if live is not None:
+        c_mean = c_mean * N / N_own
+    al = _AL(p, B, cfg.rho_init * (1.0 + c_mean), live)
     everything = np.arange(B)
     J = al.objective(X, c, everything)
     mu = np.full(B, float(cfg.mu_init))
@@ -388,24 +437,32 @@ def solve(problem: Problem, x0: np.ndarray, U0: np.ndarray, cfg: SolverConfig | 
     def violations(idx):
         h = p.terminal_residual(X[idx, -1])
         ge = np.abs(h).max(axis=1)
-        bv = np.maximum(0.0, p.box_residual(X[idx, 1:])).max(axis=(1, 2)) if p.n_box else np.zeros(len(idx))
+        bv = np.maximum(0.0, al.box(X[idx], idx)).max(axis=(1, 2)) if p.n_box else np.zeros(len(idx))
         return ge, bv
 
     while True:
         if group is not None and prune_factor is not None:
-            _prune(group, status, X, U, p, prune_factor, np.nonzero(status == "")[0])
+            _prune(group, status, X, U, costs, prune_factor, np.nonzero(status == "")[0])
         idx = np.nonzero(status == "")[0]
         if not len(idx):
             break
         Xi, Ui = X[idx], U[idx]
         D = p.derivatives(Xi, Ui)
+        if dead is not None:
+            dm = dead[idx]
+            if dm.any():
+                D.A[dm] = np.eye(p.n)
+                for arr in (D.Bu, D.c, D.cx, D.cu, D.cxx, D.cuu, D.cux):
+                    arr[dm] = 0.0
         phi_x, phi_xx = al.add_derivatives(D, Xi, idx)
         kff, K, dV, gnorm = _backward(p, D, Ui, phi_x, phi_xx, mu[idx], kprev[idx], cfg)
+        if live is not None:
+            gnorm = gnorm * N / N_own[idx]
         kprev[idx] = kff
         K_last[idx] = K
-        Xn, Un = _forward(p, x0[idx], Xi, Ui, kff, K, alphas)
+        Xn, Un = _forward(p, x0[idx], Xi, Ui, kff, K, alphas, None if live is None else live[idx])
         Bi, A = len(idx), len(alphas)
-        cn = p.stage_costs(Xn.reshape(Bi * A, N + 1, p.n), Un.reshape(Bi * A, N, m))
+        cn = costs(Xn.reshape(Bi * A, N + 1, p.n), Un.reshape(Bi * A, N, m), np.repeat(idx, A))
         Jn = al.objective(Xn.reshape(Bi * A, N + 1, p.n), cn, np.repeat(idx, A)).reshape(Bi, A)
         Jn = np.where(np.isfinite(Jn), Jn, np.inf)
         best = Jn.argmin(axis=1)
@@ -438,7 +495,7 @@ def solve(problem: Problem, x0: np.ndarray, U0: np.ndarray, cfg: SolverConfig | 
         conv_f, out_f = converged[sel], out_of_iters[sel]
         ge, bv = violations(fin)
         Xf = X[fin]
-        cf = p.stage_costs(Xf, U[fin])
+        cf = costs(Xf, U[fin], fin)
         finite = np.isfinite(cf).all(axis=1) & np.isfinite(Xf).all(axis=(1, 2))
         sat = (ge <= cfg.goal_tol) & (bv <= cfg.box_tol)
         status[fin[~finite]] = "nonfinite"
@@ -458,7 +515,7 @@ def solve(problem: Problem, x0: np.ndarray, U0: np.ndarray, cfg: SolverConfig | 
             h = p.terminal_residual(X[ui, -1])
             al.nu[ui] += rho[:, None] * h
             if p.n_box:
-                g = p.box_residual(X[ui, 1:])
+                g = al.box(X[ui], ui)
                 al.lam[ui] = np.maximum(0.0, al.lam[ui] + rho[:, None, None] * g)
             grow = (viol > 0.25 * prev_viol[ui]) & (viol > 0.1 * min(cfg.goal_tol, cfg.box_tol))
             al.rho[ui] = np.where(grow, np.minimum(rho * cfg.rho_growth, cfg.rho_max), rho)
@@ -466,8 +523,12 @@ def solve(problem: Problem, x0: np.ndarray, U0: np.ndarray, cfg: SolverConfig | 
             outer[ui] += 1
             inner[ui] = 0
             mu[ui] = cfg.mu_init
-            J[ui] = al.objective(X[ui], p.stage_costs(X[ui], U[ui]), ui)
-    cost = p.stage_costs(X, U).sum(axis=1)
+            cu_ = costs(X[ui], U[ui], ui)
+            J[ui] = al.objective(X[ui], cu_, ui)
+            if cost_cap is not None:
+                over = cu_.sum(axis=1) > np.asarray(cost_cap, dtype=np.float64)[ui]
+                status[ui[over]] = "pruned"
+    cost = costs(X, U, everything).sum(axis=1)
     ge, bv = violations(everything)
     return SolveResult(X=X, U=U, cost=cost, status=status.astype(str), goal_error=ge, box_violation=bv,
                        iterations=iters, outer=outer, K=K_last)
@@ -491,16 +552,17 @@ def cost_gradient(problem: Problem, x0: np.ndarray, U: np.ndarray) -> tuple[np.n
     return D.c.sum(axis=1), g
 
 
-def _prune(group, status, X, U, p, factor, candidates):
+def _prune(group, status, X, U, costs, factor, candidates):
     if not len(candidates):
         return
     okm = status == "ok"
     if not okm.any():
         return
-    costs = p.stage_costs(X[candidates], U[candidates]).sum(axis=1)
+    oki = np.nonzero(okm)[0]
+    ok_cost = costs(X[oki], U[oki], oki).sum(axis=1)
+    cc = costs(X[candidates], U[candidates], candidates).sum(axis=1)
     for j, b in enumerate(candidates):
-        same = okm & (group == group[b])
+        same = group[oki] == group[b]
         if same.any() and status[b] == "":
-            best = p.stage_costs(X[same], U[same]).sum(axis=1).min()
-            if costs[j] > factor * best:
+            if cc[j] > factor * ok_cost[same].min():
                 status[b] = "pruned"
