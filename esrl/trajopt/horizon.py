@@ -73,15 +73,24 @@ class TrajOptConfig:
     retry_starts: list[str] = field(default_factory=lambda: ["bang", "smooth", "pymoo"])
     #: iteration cap of the horizon probes (short horizons may be infeasible)
     probe_max_iterations: int = 150
-    #: initial states solved together in one batch
-    batch_states: int = 2
+    #: a probe stops once its cost exceeds J_ref + tol + probe_cost_margin |J_ref| after a
+    #: multiplier update (it could only end worse; a wrong "too short" costs a longer N*)
+    probe_cost_margin: float = 0.01
+    #: horizons probed per trajectory and bisection round, all in one batch (1: bisection)
+    horizon_probes: int = 1
+    #: multi-start: stop a start whose cost exceeds prune_factor x the best finished start of the
+    #: same initial state (0: never)
+    prune_factor: float = 1.5
+    #: initial states solved together in one batch (every Python step serves all of them)
+    batch_states: int = 8
     #: true re-simulation must match the optimiser's states to this fraction of the state box
     verify_tol: float = 1e-6
 
     def __post_init__(self) -> None:
         if isinstance(self.solver, dict):
             self.solver = SolverConfig(**self.solver)
-        for name in ("horizon_max", "horizon_min", "n_starts", "probe_max_iterations", "batch_states"):
+        for name in ("horizon_max", "horizon_min", "n_starts", "probe_max_iterations", "batch_states",
+                     "horizon_probes"):
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or v < 1:
                 raise ConfigError(f"{name} = {v} is invalid: must be an integer >= 1")
@@ -97,6 +106,10 @@ class TrajOptConfig:
             raise ConfigError(f"horizon_rel_tol = {self.horizon_rel_tol} is invalid: must be >= 0")
         if isinstance(self.retries, bool) or int(self.retries) != self.retries or self.retries < 0:
             raise ConfigError(f"retries = {self.retries} is invalid: must be an integer >= 0")
+        if not (self.probe_cost_margin >= 0):
+            raise ConfigError(f"probe_cost_margin = {self.probe_cost_margin} is invalid: must be >= 0")
+        if not (self.prune_factor == 0 or self.prune_factor >= 1):
+            raise ConfigError(f"prune_factor = {self.prune_factor} is invalid: 0 (off) or >= 1")
         if not (self.verify_tol > 0):
             raise ConfigError(f"verify_tol = {self.verify_tol} is invalid: must be > 0")
         self.starts = starts_mod.check_kinds(self.starts)
@@ -169,7 +182,7 @@ def multi_start(env, x0s: np.ndarray, N: int, cfg: TrajOptConfig, rng: np.random
                                                     include_zero=include_zero) for x in x0s])
     X0 = np.repeat(x0s, S, axis=0)
     group = np.repeat(np.arange(K), S)
-    res = solve(problem, X0, U0, cfg.solver, group=group)
+    res = solve(problem, X0, U0, cfg.solver, group=group, prune_factor=cfg.prune_factor or None)
     best, statuses = [], []
     for i in range(K):
         sl = slice(i * S, (i + 1) * S)
@@ -244,69 +257,130 @@ def padded_actions(env, problem: Problem, x0: np.ndarray, U: np.ndarray, N: int)
     return starts_mod.lqr_rollout(env, problem, x0, N, U)
 
 
+def warm_solves(env, x0s: np.ndarray, U_refs, Ns, cfg: TrajOptConfig, solver: SolverConfig | None = None,
+                cost_caps=None) -> list[tuple[Trajectory | None, str]]:
+    """Warm-started solves of several (x0, horizon N) jobs in one batch (per-trajectory horizons):
+    job j starts from ``U_refs[j]`` truncated, or padded by the goal LQR feedback, to ``Ns[j]``
+    steps. ``cost_caps[j]``: stop a job early once its cost exceeds the cap (see ``solve``).
+    Returns one (verified Trajectory or None, status) per job."""
+    x0s = np.atleast_2d(np.asarray(x0s, dtype=np.float64))
+    Ns = [int(N) for N in Ns]
+    if not Ns:
+        return []
+    N_max = max(Ns)
+    problem = Problem(env, N_max, convexify=cfg.solver.convexify)
+    ug = starts_mod.zero_guess(env, N_max)
+    U0 = np.empty((len(Ns), N_max, env.n_actions))
+    for j, (x0, U_ref, N) in enumerate(zip(x0s, U_refs, Ns)):
+        U0[j] = ug
+        U0[j, :N] = padded_actions(env, problem, x0, U_ref, N)
+    caps = None if cost_caps is None else np.asarray(cost_caps, dtype=np.float64)
+    res = solve(problem, x0s, U0, solver or cfg.solver, horizons=np.asarray(Ns), cost_cap=caps)
+    out = []
+    for j, (x0, N) in enumerate(zip(x0s, Ns)):
+        status = str(res.status[j])
+        if status != "ok":
+            out.append((None, status))
+            continue
+        U = res.U[j, :N]
+        Xt, Xn, r, status = verify(env, x0, U, res.X[j, :N + 1], cfg, problem)
+        if status != "ok":
+            out.append((None, status))
+            continue
+        out.append((Trajectory(x0=x0.copy(), states=Xt, next_states=Xn, actions=U.copy(), rewards=r, status="ok",
+                               horizon=N, cost=float(-r.sum())), "ok"))
+    return out
+
+
 def warm_solve(env, x0: np.ndarray, U_ref: np.ndarray, N: int, cfg: TrajOptConfig,
                solver: SolverConfig | None = None) -> tuple[Trajectory | None, str]:
     """One solve at horizon N from ``U_ref`` truncated, or padded by the goal LQR feedback."""
-    problem = Problem(env, N, convexify=cfg.solver.convexify)
-    U0 = padded_actions(env, problem, x0, U_ref, N)
-    res = solve(problem, x0[None], U0[None], solver or cfg.solver)
-    status = str(res.status[0])
-    if status != "ok":
-        return None, status
-    Xt, Xn, r, status = verify(env, x0, res.U[0], res.X[0], cfg, problem)
-    if status != "ok":
-        return None, status
-    return Trajectory(x0=x0.copy(), states=Xt, next_states=Xn, actions=res.U[0].copy(), rewards=r, status="ok", horizon=N,
-                      cost=float(-r.sum())), "ok"
+    return warm_solves(env, np.asarray(x0)[None], [U_ref], [N], cfg, solver)[0]
+
+
+def _probe_points(lo: int, hi: int, k: int) -> list[int]:
+    """Up to k horizons strictly inside (lo, hi), evenly spaced (k = 1: the bisection midpoint)."""
+    pts = sorted({lo + ((hi - lo) * j) // (k + 1) for j in range(1, k + 1)} - {lo, hi})
+    return pts or ([(lo + hi) // 2] if hi - lo > 1 else [])
+
+
+def search_horizons(env, trajs: list[Trajectory], cfg: TrajOptConfig, J_refs=None, los=None) -> list[Trajectory]:
+    """Outer problem over N for solved trajectories (see the module docstring), all of them in
+    one batch: for each, the shortest N in (lo, traj.horizon] whose optimum costs at most
+    J_ref + tol (J_ref: the N_max optimum). Every round probes, for every trajectory whose
+    bracket is still open, ``horizon_probes`` horizons inside it (first round: N_est) with one
+    batched solve (per-trajectory horizons), each warm-started from that trajectory's best
+    solution so far; a probe stops early once its cost exceeds J_ref + tol (``cost_cap``)."""
+    K = len(trajs)
+    J_refs = [t.cost for t in trajs] if J_refs is None else [float(j) for j in J_refs]
+    los = [cfg.horizon_min - 1] * K if los is None else [int(v) for v in los]
+    t0 = time.perf_counter()
+    probe_cfg = SolverConfig(**{**cfg.solver.__dict__, "max_iterations": cfg.probe_max_iterations})
+    best = list(trajs)
+    probes = [list(t.probes) for t in trajs]
+    lo = list(los)
+    hi = [t.horizon for t in trajs]
+    tol = [cfg.horizon_rel_tol * abs(J) + 1e-12 for J in J_refs]
+    open_ = [t.ok and cfg.horizon_search != "none" for t in trajs]
+    problem = Problem(env, max([t.horizon for t in trajs] + [1]), convexify=cfg.solver.convexify)
+    first = True
+    while True:
+        jobs: list[tuple[int, int]] = []
+        for i in range(K):
+            if not open_[i]:
+                continue
+            if first:
+                N_est = max(lo[i] + 1, _entry_index(problem, trajs[i].states, cfg.solver.goal_tol))
+                if N_est < hi[i]:
+                    jobs.append((i, N_est))
+                elif cfg.horizon_search == "truncate":
+                    open_[i] = False
+            elif hi[i] - lo[i] > 1:
+                jobs.extend((i, N) for N in _probe_points(lo[i], hi[i], cfg.horizon_probes))
+            else:
+                open_[i] = False
+        if not first and not jobs:
+            break
+        if jobs:
+            idx = [i for i, _ in jobs]
+            caps = [J_refs[i] + tol[i] + cfg.probe_cost_margin * abs(J_refs[i]) for i in idx]
+            res = warm_solves(env, np.array([trajs[i].x0 for i in idx]), [best[i].actions for i in idx],
+                              [N for _, N in jobs], cfg, probe_cfg, cost_caps=caps)
+            verdict: dict[int, list[tuple[int, bool]]] = {}
+            for (i, N), (t, status) in zip(jobs, res):
+                good = t is not None and t.cost <= J_refs[i] + tol[i]
+                probes[i].append((N, status, float(t.cost) if t is not None else float("nan")))
+                verdict.setdefault(i, []).append((N, good))
+                if good and t.horizon < best[i].horizon:
+                    best[i] = t
+            for i, vs in verdict.items():
+                goods = [N for N, g in vs if g]
+                if goods:
+                    hi[i] = min(hi[i], min(goods))
+                bads = [N for N, g in vs if not g and N < hi[i]]
+                if bads:
+                    lo[i] = max(lo[i], max(bads))
+                if first and cfg.horizon_search == "truncate":
+                    open_[i] = False
+        if cfg.horizon_search != "bisection":
+            break
+        first = False
+    dt = (time.perf_counter() - t0) / max(K, 1)
+    out = []
+    for i in range(K):
+        o = best[i]
+        if trajs[i].ok and cfg.horizon_search != "none":
+            o.probes = probes[i]
+            o.solves = trajs[i].solves + len(probes[i])
+            o.runtime_s = trajs[i].runtime_s + dt
+        out.append(o)
+    return out
 
 
 def search_horizon(env, traj: Trajectory, cfg: TrajOptConfig, J_ref: float | None = None,
                    lo: int | None = None) -> Trajectory:
-    """Outer problem over N for one solved trajectory (see the module docstring): the shortest
-    N in (lo, traj.horizon] whose optimum costs at most J_ref + tol (J_ref: the N_max optimum)."""
-    if not traj.ok or cfg.horizon_search == "none":
-        return traj
-    t0 = time.perf_counter()
-    J_ref = traj.cost if J_ref is None else float(J_ref)
-    tol = cfg.horizon_rel_tol * abs(J_ref) + 1e-12
-    probe_cfg = SolverConfig(**{**cfg.solver.__dict__, "max_iterations": cfg.probe_max_iterations})
-    best = traj
-    probes = list(traj.probes)
-
-    def probe(N: int) -> bool:
-        nonlocal best
-        t, status = warm_solve(env, traj.x0, best.actions, N, cfg, probe_cfg)
-        good = t is not None and t.cost <= J_ref + tol
-        probes.append((N, status, float(t.cost) if t is not None else float("nan")))
-        if good and t.horizon < best.horizon:
-            best = t
-        return good
-
-    N_hi = traj.horizon
-    problem = Problem(env, N_hi, convexify=cfg.solver.convexify)
-    lo = cfg.horizon_min - 1 if lo is None else int(lo)
-    hi = N_hi
-    # estimate: where the trajectory enters the goal tolerance for good
-    N_est = max(lo + 1, _entry_index(problem, traj.states, cfg.solver.goal_tol))
-    if N_est < hi:
-        if probe(N_est):
-            hi = N_est
-        else:
-            lo = N_est
-            if cfg.horizon_search == "truncate":
-                hi = lo + 1
-    if cfg.horizon_search == "bisection":
-        while hi - lo > 1:
-            mid = (lo + hi) // 2
-            if probe(mid):
-                hi = mid
-            else:
-                lo = mid
-    out = best
-    out.probes = probes
-    out.solves = traj.solves + len(probes)
-    out.runtime_s = traj.runtime_s + (time.perf_counter() - t0)
-    return out
+    """``search_horizons`` for one trajectory."""
+    return search_horizons(env, [traj], cfg, None if J_ref is None else [J_ref], None if lo is None else [lo])[0]
 
 
 def optimize(env, x0s: np.ndarray, cfg: TrajOptConfig, rng: np.random.Generator,
@@ -318,6 +392,7 @@ def optimize(env, x0s: np.ndarray, cfg: TrajOptConfig, rng: np.random.Generator,
     solution is extended to N_max (padded with the goal action, warm-started) to get J*(N_max).
     With ``search`` the horizon search then returns the N* trajectory (the data samples);
     without, the N_max trajectory (reference returns over the evaluation horizon).
+    The extensions and the horizon probes of all states of a batch are solved together.
     Failures are returned with their status."""
     N_max = int(horizon or cfg.horizon_max)
     x0s = np.atleast_2d(np.asarray(x0s, dtype=np.float64))
@@ -344,26 +419,28 @@ def optimize(env, x0s: np.ndarray, cfg: TrajOptConfig, rng: np.random.Generator,
             if N == N_max:
                 break
             N = min(N_max, int(np.ceil(N * cfg.horizon_growth)))
-        for i in range(K):
+        # extensions to N_max, all in one batch
+        t_max = list(sol)
+        ext_i = [i for i in range(K) if sol[i].ok and sol[i].horizon < N_max]
+        ext = warm_solves(env, np.array([sol[i].x0 for i in ext_i]).reshape(-1, env.n_states),
+                          [sol[i].actions for i in ext_i], [N_max] * len(ext_i), cfg)
+        for i, (e, status) in zip(ext_i, ext):
             t = sol[i]
-            if not t.ok:
+            if e is not None and e.cost <= t.cost + cfg.horizon_rel_tol * abs(t.cost) + 1e-9:
+                e.solves, e.runtime_s = t.solves + 1, t.runtime_s
+                t_max[i] = e
+            else:
+                log.debug("trajopt: extension to N_max = %d: %s; keeping N = %d", N_max, status, t.horizon)
+        if not search:
+            for i in range(K):
+                t = t_max[i]
+                if t.ok and t.horizon != N_max:  # the extension failed: pad the true rollout
+                    t = _padded(env, t, N_max, cfg)
                 out.append(t)
-                continue
-            t_max = t
-            if t.horizon < N_max:
-                ext, status = warm_solve(env, t.x0, t.actions, N_max, cfg)
-                if ext is not None and ext.cost <= t.cost + cfg.horizon_rel_tol * abs(t.cost) + 1e-9:
-                    ext.solves, ext.runtime_s = t.solves + 1, t.runtime_s
-                    t_max = ext
-                else:
-                    log.debug("trajopt: extension to N_max = %d: %s; keeping N = %d", N_max, status, t.horizon)
-            if not search:
-                if t_max.horizon != N_max:  # the extension failed: pad the true rollout
-                    t_max = _padded(env, t_max, N_max, cfg)
-                out.append(t_max)
-                continue
-            start = t if t.horizon <= t_max.horizon else t_max
-            out.append(search_horizon(env, start, cfg, J_ref=min(t_max.cost, t.cost), lo=lo[i]))
+            continue
+        starts = [sol[i] if (not sol[i].ok or sol[i].horizon <= t_max[i].horizon) else t_max[i] for i in range(K)]
+        J_refs = [min(t_max[i].cost, sol[i].cost) if sol[i].ok else float("nan") for i in range(K)]
+        out.extend(search_horizons(env, starts, cfg, J_refs=J_refs, los=lo))
     return out
 
 

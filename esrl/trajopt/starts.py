@@ -18,6 +18,8 @@ too many), so the solver runs several starts of every initial state in one batch
 """
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from esrl.registry import ConfigError
@@ -101,7 +103,20 @@ def pymoo_guesses(problem, x0: np.ndarray, n_out: int, rng: np.random.Generator,
     return expand(pop[order])
 
 
+_LQR_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
 def goal_lqr_gain(env, problem, iterations: int = 2000) -> np.ndarray:
+    """Cached per env (and ``problem.convexify``; the gain does not depend on the horizon): see
+    ``_goal_lqr_gain``."""
+    key = (bool(problem.convexify), int(iterations))
+    per_env = _LQR_CACHE.setdefault(env, {})
+    if key not in per_env:
+        per_env[key] = _goal_lqr_gain(env, problem, iterations)
+    return per_env[key].copy()
+
+
+def _goal_lqr_gain(env, problem, iterations: int = 2000) -> np.ndarray:
     """Infinite-horizon LQR gain (m, n) of the linearisation at (goal, goal action), with the
     (PSD-projected) reward Hessian there plus 1e-6 of its scale as Q, R (the chapter 5 costs are
     flat at the goal: the pendulum's cos-angle term is quartic)."""
