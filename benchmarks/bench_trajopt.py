@@ -126,10 +126,13 @@ def main() -> None:
     ap.add_argument("--horizon", type=int, default=150)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--n-starts", type=int, default=8)
+    ap.add_argument("--batch-states", type=int, default=TrajOptConfig.batch_states,
+                    help="initial states optimised together (default: the TrajOptConfig default)")
     args = ap.parse_args()
     env = make_env()
     N = args.horizon
-    cfg = TrajOptConfig(horizon_max=N, n_starts=args.n_starts, horizon_search="none", batch_states=2)
+    cfg = TrajOptConfig(horizon_max=N, n_starts=args.n_starts, horizon_search="none",
+                        batch_states=args.batch_states)
     print(f"load before: {os.getloadavg()}")
     # warm-up: compile the sympy functions once (not timed)
     optimize(env, np.array([[0.3, 0.0]]), TrajOptConfig(horizon_max=20, n_starts=1, retries=0,

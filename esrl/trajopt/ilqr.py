@@ -171,6 +171,80 @@ def box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.
     return x, free, Hf
 
 
+_PATTERNS: dict[int, np.ndarray] = {}
+
+
+def box_qp_enum(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The box QP of ``box_qp`` for a few actions (m <= 4) by enumerating the 3^m active sets:
+    for every pattern (each action at its lower bound, free, or at its upper bound) the free
+    actions solve H_FF x_F = -(g_F + H_FC x_C) (all patterns of all trajectories in one batched
+    ``np.linalg.solve``); the optimum is the feasible candidate with the lowest objective (the
+    QP is strictly convex, so it is one of them). A fixed number of numpy calls instead of the
+    projected-Newton loop. Same returns as ``box_qp``."""
+    import itertools
+
+    B, m = g.shape
+    P = _PATTERNS.get(m)
+    if P is None:
+        P = _PATTERNS[m] = np.array(list(itertools.product((1, 0, 2), repeat=m)), dtype=np.int8)
+    fixed = P != 1  # (C, m)
+    bound = np.where(P[None] == 0, lo[:, None, :], hi[:, None, :])  # (B, C, m)
+    eye = np.eye(m)
+    M = np.where(fixed[None, :, :, None], eye, H[:, None])  # (B, C, m, m)
+    rhs = np.where(fixed[None], bound, -g[:, None, :])
+    with np.errstate(invalid="ignore", over="ignore"):
+        try:
+            x = np.linalg.solve(M, rhs[..., None])[..., 0]  # (B, C, m)
+        except np.linalg.LinAlgError:
+            return box_qp(H, g, lo, hi)
+        slack = 1e-12 * (1.0 + np.maximum(np.abs(lo), np.abs(hi)))[:, None, :]
+        feas = np.all((x >= lo[:, None, :] - slack) & (x <= hi[:, None, :] + slack), axis=2)
+        obj = 0.5 * np.einsum("bci,bij,bcj->bc", x, H, x) + np.einsum("bi,bci->bc", g, x)
+    obj = np.where(feas & np.isfinite(obj), obj, np.inf)
+    j = np.argmin(obj, axis=1)
+    xs = np.clip(x[np.arange(B), j], lo, hi)
+    free = ~fixed[j]
+    Hf = np.where(free[:, :, None] & free[:, None, :], H, eye)
+    return xs, free, Hf
+
+
+def box_qp_active_set(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                      x0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The box QP of ``box_qp`` for a few actions: guess the active set from ``x0`` (the previous
+    iterate; which actions sit at which bound), solve the equality QP of that guess for every
+    trajectory at once and accept it where the KKT conditions hold (feasible; gradient pointing
+    out of the box on the clamped actions): then it is the optimum of the convex QP. The rest
+    (the active set changed) are solved by ``box_qp_enum``. Same returns as ``box_qp``."""
+    B, m = g.shape
+    eye = np.eye(m)
+    xg = np.zeros_like(g) if x0 is None else np.clip(x0, lo, hi)
+    span = np.maximum(hi - lo, 1e-300)
+    at_lo = xg <= lo + 1e-12 * span
+    at_hi = ~at_lo & (xg >= hi - 1e-12 * span)
+    fixed = at_lo | at_hi
+    M = np.where(fixed[:, :, None], eye, H)
+    rhs = np.where(at_lo, lo, np.where(at_hi, hi, -g))
+    with np.errstate(invalid="ignore", over="ignore"):
+        try:
+            x = np.linalg.solve(M, rhs[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            return box_qp_enum(H, g, lo, hi)
+        grad = g + np.einsum("bij,bj->bi", H, x)
+        slack = 1e-12 * (1.0 + np.maximum(np.abs(lo), np.abs(hi)))
+        gtol = 1e-10 * (1.0 + np.abs(g).max(axis=1, keepdims=True))
+        kkt = np.all((x >= lo - slack) & (x <= hi + slack) & ~(at_lo & (grad < -gtol)) & ~(at_hi & (grad > gtol)),
+                     axis=1)
+    free = ~fixed
+    x = np.clip(x, lo, hi)
+    bad = ~kkt
+    if bad.any():
+        xb, fb, _ = box_qp_enum(H[bad], g[bad], lo[bad], hi[bad])
+        x[bad] = xb
+        free[bad] = fb
+    Hf = np.where(free[:, :, None] & free[:, None, :], H, eye)
+    return x, free, Hf
+
+
 # --- the solver --------------------------------------------------------------------------------
 class _AL:
     """Augmented-Lagrangian terms of one batch: multipliers and penalties per trajectory."""
@@ -305,8 +379,12 @@ def _backward(p: Problem, D, U, phi_x, phi_xx, mu, kprev, cfg: SolverConfig):
             dg = np.einsum("bii->bi", Hq)
             ridge = 1e-9 * np.abs(dg).max(axis=1) + 1e-12
             Hq = Hq + ridge[:, None, None] * eye_m
-            kq, free, Hf = box_qp(Hq, np.ascontiguousarray(Qu.T), np.ascontiguousarray(lo.T),
-                                  np.ascontiguousarray(hi.T), kprev_t[k], cfg.qp_iterations)
+            if m <= 4:
+                kq, free, Hf = box_qp_active_set(Hq, np.ascontiguousarray(Qu.T), np.ascontiguousarray(lo.T),
+                                                 np.ascontiguousarray(hi.T), kprev_t[k])
+            else:
+                kq, free, Hf = box_qp(Hq, np.ascontiguousarray(Qu.T), np.ascontiguousarray(lo.T),
+                                      np.ascontiguousarray(hi.T), kprev_t[k], cfg.qp_iterations)
             Kq = -np.linalg.solve(Hf, Qux_r.transpose(2, 0, 1) * free[:, :, None])  # (B, m, n)
             K = np.ascontiguousarray(Kq.transpose(1, 2, 0))
             kk = np.ascontiguousarray(kq.T)

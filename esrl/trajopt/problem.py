@@ -42,10 +42,11 @@ _HESS_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 _STEP_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
-def fused_step(env, max_states: int = 6):
+def fused_step(env, max_states: int = 6, max_ops: int = 80):
     """The raw RK4 step compiled from the sympy model into one numpy function of the rows
     (x_0..x_{n-1}, u_0..u_{m-1}) -> list of n rows (about half the numpy calls of stage-wise
-    RK4 for small systems); None for envs with more than ``max_states`` states."""
+    RK4 for small systems); None for envs with more than ``max_states`` states or an RK4
+    expression of more than ``max_ops`` operations (stage-wise ``dynamics_t`` is then faster)."""
     if env.n_states > max_states:
         return None
     try:
@@ -55,7 +56,14 @@ def fused_step(env, max_states: int = 6):
     import sympy
 
     S = env.symbolic
-    f = sympy.lambdify(list(S.x) + list(S.u), list(S.rk4_step), modules="numpy", cse=True)
+    f = None
+    # the composed RK4 expression grows with the dynamics (the magman's coil forces: ~190
+    # operations after cse, twice as slow as four stage-wise dynamics_t calls); keep it only
+    # when it is small. Decided from the expression alone, so the choice is deterministic.
+    subs, red = sympy.cse(list(S.rk4_step))
+    ops = sum(sympy.count_ops(e) for _, e in subs) + sum(sympy.count_ops(e) for e in red)
+    if ops <= max_ops or type(env).dynamics_t is Env.dynamics_t:
+        f = sympy.lambdify(list(S.x) + list(S.u), list(S.rk4_step), modules="numpy", cse=True)
     _STEP_CACHE[env] = f
     return f
 
