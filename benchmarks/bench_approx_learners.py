@@ -12,7 +12,8 @@ Rows (all on bench=table4_1/pendulum: Ts 0.02 s, 11 actions, gamma 0.95, reward 
   fitter (section 4.4; V-iteration approximators are left open in 4.3.5).
 
 Printed per row: success rate, mean / median return, iterations (and whether the V-change
-criterion was met), final V change, learn and total wall time. Every row goes through
+criterion was met), final V change, failed fits (non-finite fitness, V kept), learn and total
+wall time. Every row goes through
 ``esrl.pipeline.run`` (the same code as ``python -m esrl bench=table4_1/pendulum combo=...``).
 
 Run:  python benchmarks/bench_approx_learners.py [--rows ...] [--quick] [--out DIR]
@@ -88,6 +89,7 @@ def run_row(name: str, combo: str | None, extra: list[str], out_dir: str, seed: 
     return {"name": name, "success": agg.get("success_percent"), "mean": agg.get("mean_return"),
             "median": agg.get("median_return"), "iterations": li.get("iterations"),
             "converged": li.get("converged"), "change": li.get("final_change"),
+            "failed": li.get("failed_fits"),
             "learn_s": m["timings"].get("learn_s", 0.0) + m["timings"].get("regress_s", 0.0), "wall_s": wall,
             "overrides": " ".join(overrides[5:])}
 
@@ -111,7 +113,7 @@ def main() -> None:
     results = []
     t_all = time.perf_counter()
     header = (f"{'row':<20} {'success%':>8} {'mean R':>9} {'median R':>9} {'iters':>6} {'conv':>5} "
-              f"{'final dV':>9} {'learn s':>8} {'wall s':>7}")
+              f"{'final dV':>9} {'fails':>5} {'learn s':>8} {'wall s':>7}")
     print(header, flush=True)
     for name in args.rows:
         combo, extra = ROWS[name]
@@ -120,7 +122,7 @@ def main() -> None:
         results.append(r)
         print(f"{r['name']:<20} {fmt(r['success'], '8.1f')} {fmt(r['mean'], '9.2f')} {fmt(r['median'], '9.2f')} "
               f"{fmt(r['iterations'], '6d')} {str(r['converged'] if r['converged'] is not None else '-'):>5} "
-              f"{fmt(r['change'], '9.3g')} {r['learn_s']:8.1f} {r['wall_s']:7.1f}", flush=True)
+              f"{fmt(r['change'], '9.3g')} {fmt(r['failed'], '5d')} {r['learn_s']:8.1f} {r['wall_s']:7.1f}", flush=True)
     print(f"total {time.perf_counter() - t_all:.1f} s; load after: "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}; job dirs under {out}")
     print("overrides per row (after bench=table4_1/pendulum):")

@@ -218,3 +218,29 @@ def test_pipeline_takes_the_symbolic_model_straight_to_the_deriver(deriver, tmp_
     assert m["status"] == "ok" and m["symbolic_model"] is True and m["deriver"] == deriver
     assert m["learner_info"]["iterations"] == 2 and m["aggregate"]["n_trajectories"] == 2
     assert (tmp_path / "model.json").exists()
+
+
+def test_a_fit_without_a_usable_model_keeps_the_previous_v(monkeypatch):
+    from esrl.learners.approx import ApproxLearner
+
+    real = ApproxLearner.make_regressor
+    calls = []
+
+    class Flaky:
+        def __init__(self, inner):
+            self.inner = inner
+
+        def fit(self, data, fitter, seed, warm_start=None):
+            res = self.inner.fit(data, fitter, seed, warm_start=warm_start)
+            calls.append(res)
+            if len(calls) == 2:
+                res.fitness = float("inf")
+            return res
+
+    monkeypatch.setattr(ApproxLearner, "make_regressor", lambda self: Flaky(real(self)))
+    env = Chain(4)
+    res = esrl.make("learner", "approx_pi", counts=[5], actions=[[-1, 0, 1]], gamma=0.8, epsilon=1e-9,
+                    max_iterations=20, regressor_config={"counts": [5]}).learn(env, 0)
+    assert res.info["failed_fits"] == 1 and np.isnan(res.info["change"][1]) and res.info["converged"]
+    assert res.info["fitness"][1] == float("inf") and np.isfinite(res.info["final_fitness"])
+    np.testing.assert_allclose(res.model.value(np.arange(5.0)[:, None]), chain_values(4, 0.8, 0.1), atol=1e-7)

@@ -56,6 +56,9 @@ Returned model: the last fitted V (a SymbolicV for SNGP, a FuzzyBFV for fuzzy_bf
 ``actions = U``, so ``deriver=baseline`` maximises over the same U and ``deriver=qspd`` gets a
 symbolic V with a gradient. ``info``: ``iterations``, ``converged``, ``stop``, per-iteration
 lists ``change``, ``fitness``, ``policy_changes`` and ``iteration_s``, and their final values.
+A fit with a non-finite fitness (no usable model, e.g. every SNGP candidate infeasible) is not
+accepted: V_k and the warm-start state are kept, the iteration counts (``failed_fits``) and its
+change is NaN; three such fits in a row stop the loop (``stop = "fit_failed"``).
 """
 from __future__ import annotations
 
@@ -79,6 +82,9 @@ log = logging.getLogger(__name__)
 POINT_SETS = ("current", "next", "goal", "support")
 ARRAYS = ("target", "reward", "best_action", "state_low", "state_high", "wrap_mask", "actions")
 FORMS = {"value": "approx_vi", "bellman": "approx_pi"}
+#: stop after this many consecutive fits without a usable model (a deterministic regressor
+#: would only repeat the same failure)
+MAX_FAILED_IN_A_ROW = 3
 
 
 def fitter_form(fitter) -> str | None:
@@ -309,7 +315,7 @@ class ApproxLearner(Learner):
         hist: dict[str, list] = {"change": [], "fitness": [], "policy_changes": [], "iteration_s": []}
         converged, stop = False, "max_iterations"
         last_log = -math.inf
-        k = 0
+        k = n_failed = n_failed_row = 0
         while k < cfg.max_iterations:
             t_it = time.perf_counter()
             # greedy policy pi_k on V_k and the targets V^D_{k+1}
@@ -334,6 +340,22 @@ class ApproxLearner(Learner):
                 stop = "fit_failed"
                 break
             k += 1
+            if not math.isfinite(float(res.fitness)):
+                # no usable model this time (e.g. every SNGP candidate infeasible, or LP time
+                # limits): keep V_k and the previous warm-start state; the next iteration uses a
+                # different regressor seed
+                n_failed += 1
+                for key, v in (("change", math.nan), ("fitness", math.inf), ("policy_changes", 0),
+                               ("iteration_s", time.perf_counter() - t_it)):
+                    hist[key].append(v)
+                log.warning("%s: iteration %d: the fit has fitness %s (%s); keeping the previous V",
+                            self.plugin_name, k, res.fitness, res.info.get("reason", "no usable model"))
+                n_failed_row += 1
+                if n_failed_row >= MAX_FAILED_IN_A_ROW:
+                    stop = "fit_failed"
+                    break
+                continue
+            n_failed_row = 0
             state = res.state
             model = res.model
             v_new = np.asarray(model.value(X), dtype=np.float64).reshape(-1)
@@ -357,12 +379,18 @@ class ApproxLearner(Learner):
                 converged, stop = True, "converged"
                 break
         runtime = time.perf_counter() - t0
+        if model is None:
+            raise ValueError(f"{self.who}: no iteration produced a usable model ({k} fits with non-finite "
+                             f"fitness, regressor={cfg.regressor}, fitter={cfg.fitter})")
         info = {"iterations": k, "converged": converged, "stop": stop, "runtime_s": runtime,
+                "failed_fits": n_failed,
                 "setup_s": t_setup, "n_samples": N, "n_actions": M, "form": self.form,
                 "regressor": cfg.regressor, "fitter": cfg.fitter,
-                "final_change": hist["change"][-1] if hist["change"] else math.inf,
-                "final_fitness": hist["fitness"][-1] if hist["fitness"] else math.inf, **hist}
-        if hist["fitness"]:
+                # of the returned model (the last accepted fit)
+                "final_change": next((c for c in reversed(hist["change"]) if not math.isnan(c)), math.inf),
+                "final_fitness": next((f for f in reversed(hist["fitness"]) if math.isfinite(f)), math.inf),
+                **hist}
+        if hist["fitness"]:  # the last regression's scalar details (the last accepted or failed fit)
             info["last_regression"] = {kk: v for kk, v in res.info.items()
                                        if isinstance(v, (int, float, str, bool))}
         level = logging.INFO if converged else logging.WARNING

@@ -9,18 +9,21 @@ learner:
   regressor_config:
     # Table 4.1 functions and depth; a much smaller budget per iteration than the one-shot fit
     # of combo=ch4/sngp_* (every iteration continues from the previous population, warm start):
-    # 50 generations or 20 s, whichever comes first (time-stopped fits are not bit-reproducible)
+    # 300 generations or 25 s, whichever comes first (time-stopped fits are not bit-reproducible)
     version: v2
     population_size: 500
     tail_functions: [add, sub, mul, square, cube, bent_general, logistic3]
     max_depth: 5
     max_features: 30
-    generations: 50
-    time_budget_s: 20
+    generations: 300
+    time_budget_s: 25
     epochs: 1
     threads: 1
     log_interval_s: null
-  max_iterations: 8
+    # no pruning of every iteration's model: with ModeABC the greedy elimination costs hundreds
+    # of cold LP solves per iteration (minutes on the shared machine)
+    prune_tol: null
+  max_iterations: 15
   fitter: mse
   fitter_config:
     target: bellman

@@ -9,19 +9,22 @@ learner:
   regressor_config:
     # Table 4.1 functions and depth; a much smaller budget per iteration than the one-shot fit
     # of combo=ch4/sngp_* (every iteration continues from the previous population, warm start):
-    # 20 generations or 5 s, whichever comes first (time-stopped fits are not bit-reproducible);
+    # 100 generations or 5 s, whichever comes first (time-stopped fits are not bit-reproducible);
     # more, shorter iterations than approx_pi: V-iteration needs many backups from V_0 = 0
     version: v2
     population_size: 500
     tail_functions: [add, sub, mul, square, cube, bent_general, logistic3]
     max_depth: 5
     max_features: 30
-    generations: 20
+    generations: 100
     time_budget_s: 5
     epochs: 1
     threads: 1
     log_interval_s: null
-  max_iterations: 25
+    # no pruning of every iteration's model: with ModeABC the greedy elimination costs hundreds
+    # of cold LP solves per iteration (minutes on the shared machine)
+    prune_tol: null
+  max_iterations: 60
   fitter: mse
   fitter_config:
     target: value
