@@ -256,3 +256,62 @@ def test_reference_returns_and_failures():
     assert statuses[1] != "ok" and np.isnan(rets[1])
     rets, statuses = reference_returns(env, x0s[:1], 30, cfg)
     assert statuses == ["ok"] and np.isfinite(rets[0]) and rets[0] < 0
+
+
+def test_per_trajectory_horizons_match_separate_solves():
+    # two horizons in one batch (frozen tails) = the two problems solved separately
+    from esrl.trajopt.ilqr import solve as solve_
+    env = pendulum()
+    x0 = np.array([[np.pi, 0.0], [1.0, 2.0]])
+    Ns = (60, 100)
+    sep = [solve_(Problem(env, N), x[None], zero_guess(env, N)[None] + 0.1) for N, x in zip(Ns, x0)]
+    U0 = np.stack([np.r_[zero_guess(env, N) + 0.1, np.zeros((100 - N, 1))] for N in Ns])
+    both = solve_(Problem(env, 100), x0, U0, horizons=np.array(Ns))
+    for j, r in enumerate(sep):
+        assert both.status[j] == r.status[0] == "ok"
+        np.testing.assert_allclose(both.cost[j], r.cost[0], rtol=1e-9)
+        np.testing.assert_allclose(both.U[j, :Ns[j]], r.U[0], atol=1e-8)
+    assert np.all(both.X[0, 60:] == both.X[0, 60])  # frozen after its own horizon
+
+
+def test_box_qp_active_set_and_enumeration_hand_checkable():
+    from esrl.trajopt.ilqr import box_qp_active_set, box_qp_enum
+    H = np.array([[[2.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 4.0]]])
+    g = np.array([[-4.0, 0.5, 1.0]])  # unconstrained optimum (2, -0.5, -0.25)
+    lo, hi = np.array([[-1.0, -1.0, 0.0]]), np.array([[1.0, 1.0, 1.0]])
+    for x, free, _ in (box_qp_enum(H, g, lo, hi), box_qp_active_set(H, g, lo, hi, np.zeros((1, 3))),
+                       box_qp_active_set(H, g, lo, hi, np.array([[1.0, 0.3, 0.0]]))):
+        np.testing.assert_allclose(x, [[1.0, -0.5, 0.0]], atol=1e-12)
+        assert free.tolist() == [[False, True, False]]
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(200, 3, 3))
+    H = A @ np.swapaxes(A, 1, 2) + 0.1 * np.eye(3)
+    g = 3 * rng.normal(size=(200, 3))
+    lo, hi = -rng.uniform(0, 1, (200, 3)), rng.uniform(0, 1, (200, 3))
+    xe, _, _ = box_qp_enum(H, g, lo, hi)
+    xn, _, _ = box_qp(H, g, lo, hi, iterations=200)
+    obj = lambda x: 0.5 * np.einsum("bi,bij,bj->b", x, H, x) + np.einsum("bi,bi->b", g, x)  # noqa: E731
+    assert np.all(obj(xe) <= obj(xn) + 1e-10)  # the enumeration is the exact optimum
+    xa, _, _ = box_qp_active_set(H, g, lo, hi, xe + 0.01 * rng.normal(size=xe.shape))
+    np.testing.assert_allclose(xa, xe, atol=1e-10)
+
+
+def test_failed_states_are_logged_retried_and_never_kept(caplog):
+    # a 0.3 s horizon: states far from upright cannot reach the goal; they must be retried with
+    # other starts, logged, counted as failures and replaced by further initial states
+    import logging
+
+    from esrl.trajopt.sampler import CollectTargets, collect
+
+    env = pendulum()
+    cfg = TrajOptConfig(horizon_max=15, n_starts=2, retries=1, horizon_search="none", batch_states=4,
+                        retry_starts=["bang", "smooth"], solver=SolverConfig(max_iterations=60, max_outer=5))
+    with caplog.at_level(logging.INFO, logger="esrl.trajopt"):
+        ds = collect(env, cfg, CollectTargets(15, 1, 15, 1), seed=0, max_initial_states=40)
+    assert len(ds.failed_status) >= 1 and "ok" not in set(ds.failed_status.tolist())
+    assert "retrying with new starts" in caplog.text and "failed after 2 attempts" in caplog.text
+    # every kept trajectory is a true, verified trajectory to the goal
+    np.testing.assert_allclose(env.step(ds.states, ds.actions), ds.next_states, atol=1e-12)
+    assert np.all(np.abs(env.state_difference(ds.traj_final, env.goal)) / (env.state_high - env.state_low) <= 1e-3)
+    for x in ds.failed_x0:
+        assert not np.any(np.all(ds.traj_x0 == x, axis=1))
