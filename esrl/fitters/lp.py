@@ -197,7 +197,17 @@ class RowLP:
     #: HiGHS options: Devex pricing in the dual simplex needs ~25% fewer iterations than the
     #: default (dual steepest edge) on warm re-solves after a row change (measured on the
     #: benchmark problem, N = 1000, q = 30, K = 500), for the same optimum
-    OPTIONS = {"simplex_dual_edge_weight_strategy": 1}
+    #: presolve is off: the dual LPs have only q + 1 rows, and presolve made their cold solves
+    #: about 5x slower (0.3 s against 0.06 s, N = 961, K = 961, q = 30)
+    OPTIONS = {"simplex_dual_edge_weight_strategy": 1, "presolve": "off"}
+    #: Warm solves stop after this many simplex iterations or this many seconds and the LP is then
+    #: solved cold. From some bases of nearly rank-deficient LPs (SNGP features that are almost
+    #: linearly dependent) HiGHS 1.16 loops on "possibly singular basis" refactorisations for
+    #: tens of seconds, where a cold solve of the same LP takes 0.05 s (typical warm solves: 20-150
+    #: iterations, 10-50 ms). The time cap is 20x a typical warm solve, so machine load does
+    #: not normally decide which path is taken.
+    WARM_ITERATION_LIMIT = 5000
+    WARM_TIME_LIMIT = 1.0
 
     def build(self, A: np.ndarray, cost, lo, hi) -> None:
         """(Re)load the whole LP; the next solve is cold."""
@@ -230,25 +240,29 @@ class RowLP:
             if h.setBasis(basis) != highspy.HighsStatus.kOk:
                 self.has_basis = False
 
-    def _run(self) -> None:
+    def _run(self, warm: bool) -> None:
         # HiGHS' time_limit counts the total run time of the Highs object, not of one run: a
         # model re-solved thousands of times (SNGP) would hit it for good after time_limit
         # seconds in all. Move the limit forward before every run.
-        if self.time_limit is not None and np.isfinite(self.time_limit):
-            self.h.setOptionValue("time_limit", float(self.h.getRunTime() + self.time_limit))
-        self.h.run()
+        h = self.h
+        limit = self.time_limit if self.time_limit is not None and np.isfinite(self.time_limit) else np.inf
+        if warm:
+            limit = min(limit, self.WARM_TIME_LIMIT)
+        h.setOptionValue("time_limit", float(h.getRunTime() + limit) if np.isfinite(limit) else INF)
+        h.setOptionValue("simplex_iteration_limit", self.WARM_ITERATION_LIMIT if warm else highspy.kHighsIInf)
+        h.run()
 
     def solve(self) -> LPSolution:
         h = self.h
         warm = self.has_basis
-        self._run()
+        self._run(warm)
         status = h.getModelStatus()
         if warm and status not in (Status.kOptimal, Status.kUnbounded, Status.kUnboundedOrInfeasible,
-                                   Status.kInfeasible, Status.kTimeLimit):
-            # a warm start that ended in a solver error: retry once from scratch
+                                   Status.kInfeasible):
+            # a warm start that stalled (iteration or time cap) or ended in a solver error: solve cold
             log.debug("warm HiGHS solve ended with %s; retrying cold", status_text(status))
             h.clearSolver()
-            self._run()
+            self._run(False)
             status = h.getModelStatus()
             warm = False
         info = h.getInfo()
