@@ -209,7 +209,7 @@ def box_qp_enum(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) ->
 
 
 def box_qp_active_set(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                      x0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                      x0: np.ndarray | None = None, pdas_iterations: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The box QP of ``box_qp`` for a few actions: guess the active set from ``x0`` (the previous
     iterate; which actions sit at which bound), solve the equality QP of that guess for every
     trajectory at once and accept it where the KKT conditions hold (feasible; gradient pointing
@@ -230,10 +230,36 @@ def box_qp_active_set(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarr
         except np.linalg.LinAlgError:
             return box_qp_enum(H, g, lo, hi)
         grad = g + np.einsum("bij,bj->bi", H, x)
-        slack = 1e-12 * (1.0 + np.maximum(np.abs(lo), np.abs(hi)))
-        gtol = 1e-10 * (1.0 + np.abs(g).max(axis=1, keepdims=True))
+        slack = np.broadcast_to(1e-12 * (1.0 + np.maximum(np.abs(lo), np.abs(hi))), g.shape)
+        gtol = np.broadcast_to(1e-10 * (1.0 + np.abs(g).max(axis=1, keepdims=True)), g.shape)
         kkt = np.all((x >= lo - slack) & (x <= hi + slack) & ~(at_lo & (grad < -gtol)) & ~(at_hi & (grad > gtol)),
                      axis=1)
+    # a few primal-dual active-set updates on the rest: clamp the actions that left the box,
+    # free the clamped ones whose gradient points into it, re-solve
+    for _ in range(pdas_iterations):
+        bad = ~kkt
+        if not bad.any():
+            break
+        xb, gb = x[bad], grad[bad]
+        lo_b, hi_b = lo[bad], hi[bad]
+        new_lo = (xb < lo_b - slack[bad]) | (at_lo[bad] & ~(gb < -gtol[bad]))
+        new_hi = ~new_lo & ((xb > hi_b + slack[bad]) | (at_hi[bad] & ~(gb > gtol[bad])))
+        at_lo[bad], at_hi[bad] = new_lo, new_hi
+        fb = new_lo | new_hi
+        fixed[bad] = fb
+        Mb = np.where(fb[:, :, None], eye, H[bad])
+        rb = np.where(new_lo, lo_b, np.where(new_hi, hi_b, -g[bad]))
+        with np.errstate(invalid="ignore", over="ignore"):
+            try:
+                xn = np.linalg.solve(Mb, rb[..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                break
+            gn = g[bad] + np.einsum("bij,bj->bi", H[bad], xn)
+            sb = slack[bad]
+            ok = np.all((xn >= lo_b - sb) & (xn <= hi_b + sb) & ~(new_lo & (gn < -gtol[bad])) &
+                        ~(new_hi & (gn > gtol[bad])), axis=1)
+        x[bad], grad[bad] = xn, gn
+        kkt[bad] = ok
     free = ~fixed
     x = np.clip(x, lo, hi)
     bad = ~kkt
