@@ -77,12 +77,12 @@ class TrajOptConfig:
     #: multiplier update (it could only end worse; a wrong "too short" costs a longer N*)
     probe_cost_margin: float = 0.01
     #: horizons probed per trajectory and bisection round, all in one batch (1: bisection)
-    horizon_probes: int = 1
+    horizon_probes: int = 3
     #: multi-start: stop a start whose cost exceeds prune_factor x the best finished start of the
     #: same initial state (0: never)
     prune_factor: float = 1.5
     #: initial states solved together in one batch (every Python step serves all of them)
-    batch_states: int = 8
+    batch_states: int = 16
     #: true re-simulation must match the optimiser's states to this fraction of the state box
     verify_tol: float = 1e-6
 

@@ -212,6 +212,22 @@ class CollectTargets:
     n_test_trajectories: int
 
 
+def _states_wanted(train, test, targets: CollectTargets, horizon_max: int) -> int:
+    """How many more initial states the targets still need (at least 1): the missing
+    trajectories, or the missing samples over the mean horizon so far (N_max / 2 before any),
+    whichever is more, for train and test together. Keeps the last batch from optimising
+    states whose trajectories would be thrown away."""
+    done = list(train) + list(test)
+    mean_h = float(np.mean([t.horizon for t in done])) if done else max(1.0, horizon_max / 2.0)
+
+    def need(ts, n_traj, n_samp):
+        miss_s = max(0, n_samp - sum(t.horizon for t in ts))
+        return max(0, n_traj - len(ts), int(np.ceil(miss_s / max(mean_h, 1.0))))
+
+    return max(1, need(train, targets.n_train_trajectories, targets.n_train_samples) +
+               need(test, targets.n_test_trajectories, targets.n_test_samples))
+
+
 def collect(env, cfg: TrajOptConfig, targets: CollectTargets, *, sampler: str = "sobol", seed: int = 0,
             gamma: float = 0.95, max_initial_states: int | None = None) -> TrajectoryDataset:
     """Optimise trajectories from quasi-random initial states until the targets are met."""
@@ -237,7 +253,7 @@ def collect(env, cfg: TrajOptConfig, targets: CollectTargets, *, sampler: str = 
             raise RuntimeError(f"trajopt: drew {drawn} initial states ({len(failed)} failed) without reaching "
                                f"the targets (train {len(train)} trajectories / {sum(t.horizon for t in train)} "
                                f"samples, test {len(test)} / {sum(t.horizon for t in test)})")
-        k = min(cfg.batch_states, cap - drawn)
+        k = min(cfg.batch_states, cap - drawn, _states_wanted(train, test, targets, cfg.horizon_max))
         x0s = quasi_random_states(env, k, sampler, seed, skip=drawn)
         drawn += k
         for t in optimize(env, x0s, cfg, rng):
