@@ -114,7 +114,8 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
 
     log.info("learning V with learner=%s on env=%s", p.learner.plugin_name, p.env.plugin_name)
     t0 = time.perf_counter()
-    learned = p.learner.learn(p.env, seed)
+    learner_seed = seed if cfg.get("learner_seed") is None else int(cfg.learner_seed)
+    learned = p.learner.learn(p.env, learner_seed)
     timings["learn_s"] = time.perf_counter() - t0
     model = learned.model
     if cfg.output.save_model and hasattr(model, "save"):

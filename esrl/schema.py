@@ -61,6 +61,9 @@ class RunConfig:
     # If > 0: this method has only that many replicates; jobs with replicate >= replicates are
     # refused before any work (so a sweep over replicate does not repeat deterministic methods).
     replicates: int = 0
+    # Seed of the learning stage only (e.g. trajectory-optimisation sampling); null: ``seed``.
+    # Chapter 5 fixes it so that the 15 models of a table (seed = replicate) share one data set.
+    learner_seed: Optional[int] = None
     eval: EvalConfig = field(default_factory=EvalConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     # Name of the thesis table/setting this run belongs to (set by experiment configs).

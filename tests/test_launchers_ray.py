@@ -36,7 +36,9 @@ def _esrl(args, cwd, timeout=300):
     env = dict(os.environ)
     env.pop("RAY_ADDRESS", None)  # never join a cluster that happens to be configured here
     env.update(ESRL_PROGRESS_BAR="0", RAY_USAGE_STATS_ENABLED="0", RAY_DEDUP_LOGS="0")
-    return subprocess.run([sys.executable, "-m", "esrl", *args], cwd=cwd, env=env, capture_output=True,
+    from classic_cli import classic
+
+    return subprocess.run([sys.executable, "-m", "esrl", *classic(args)], cwd=cwd, env=env, capture_output=True,
                           text=True, timeout=timeout)
 
 

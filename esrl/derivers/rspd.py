@@ -135,7 +135,7 @@ class RSPDConfig:
     horizon: int = 10
     #: ESRL (5.4): use the horizon H that the horizon-weighted fitness estimated for the fitted
     #: model (set by the pipeline before binding); ``horizon`` is used when the model has none
-    horizon_from_model: bool = False
+    horizon_from_model: bool = True
     #: the prediction model f^s: "euler" (thesis) or "rk4" (exact; beyond the thesis)
     model: str = "euler"
     #: quasi-Newton iterations per decision (upper bound)

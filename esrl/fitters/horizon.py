@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Optional
 
 import numpy as np
 
@@ -33,14 +33,18 @@ from esrl.registry import ConfigError, build_config, get, register
 log = logging.getLogger(__name__)
 
 RULES = ("max", "min")
+#: the base fitter's condition B in chapter 5: K quasi-random support points, omega = -0.1
+CH5_CONDITION_B = {"support": "support", "omega": -0.1}
 
 
 @dataclass
 class HorizonConfig:
     #: the wrapped fitter (any registered fitter except horizon)
     base: str = "modeabc"
-    #: config overrides for the base fitter
-    base_config: dict[str, Any] = field(default_factory=dict)
+    #: config overrides for the base fitter; null: chapter 5's ModeABC settings (Tables 5.2/5.4/5.6,
+    #: condition B on the K quasi-random support points, omega = -0.1) when the base is modeab or
+    #: modeabc, none otherwise
+    base_config: Optional[dict[str, Any]] = None
     #: how the per-trajectory streaks combine into H: "max" (ERRATA default) or "min" (literal)
     rule: str = "max"
 
@@ -50,6 +54,8 @@ class HorizonConfig:
         if self.base == "horizon":
             raise ConfigError("base = 'horizon' is invalid: the horizon fitter cannot wrap itself")
         get("fitter", self.base)  # ConfigError naming the unknown base and the available fitters
+        if self.base_config is None:
+            self.base_config = dict(CH5_CONDITION_B) if self.base in ("modeab", "modeabc") else {}
         build_config("fitter", self.base, dict(self.base_config))  # validates base_config
 
 

@@ -131,8 +131,10 @@ def test_resume_continues_an_interrupted_sweep(esrl_cli):
 
 
     multi = esrl_cli.tmp / "multi"
-    args = [sys.executable, "-m", "esrl", "-m", f"hydra.sweep.dir={multi}", "eval.n_initial_states=2",
-            "eval.t_sim=4", "learner.counts=[11,11]", "seed=0,1,2,3", "resume=true"]
+    from classic_cli import classic
+
+    args = [sys.executable, "-m", "esrl", *classic(["-m", f"hydra.sweep.dir={multi}", "eval.n_initial_states=2",
+            "eval.t_sim=4", "learner.counts=[11,11]", "seed=0,1,2,3", "resume=true"])]
     env = dict(os.environ, ESRL_PROGRESS_BAR="0")
     proc = subprocess.Popen(args, cwd=esrl_cli.tmp, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)

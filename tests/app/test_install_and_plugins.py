@@ -14,7 +14,7 @@ import venv
 
 import pytest
 
-from conftest import REPO, run_esrl
+from conftest import REPO, classic, run_esrl
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +81,7 @@ def test_python_api_make_matches_hydra_composition():
     register_schema()
     esrl.registry.load_all_plugins()
     with initialize_config_module(config_module="esrl.conf", version_base="1.3"):
-        cfg = compose("config", overrides=["env=magman", "env.n_coils=3", "env.dt=0.01"])
+        cfg = compose("config", overrides=classic(["env=magman", "env.n_coils=3", "env.dt=0.01"]))
     via_hydra = make_from_config("env", cfg.env)
     via_api = esrl.make("env", "magman", n_coils=3, dt=0.01)
     assert via_hydra.config == via_api.config

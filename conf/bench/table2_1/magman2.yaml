@@ -2,6 +2,12 @@
 # Table 2.1, Magman2: X = [0,0.05] x [-0.39,0.39], U = {0,0.3,0.6}^2, B = [27,27], gamma 0.999,
 # eps 1e-8, refined action grid [11,11], T_sim = 10 s, Ts = 0.005 s, reward (2.9), x_des = 0.01 m.
 defaults:
+  # chapters 2-4: fuzzy V-iteration and the Baseline deriver, no symbolic regression unless a
+  # combo picks one (the app's defaults are chapter 5's ESRL)
+  - override /learner: fuzzy_vi
+  - override /regressor: null
+  - override /fitter: null
+  - override /deriver: baseline
   - override /env: magman
   - override /env/reward: magman_ch2
 env:

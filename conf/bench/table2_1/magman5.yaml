@@ -3,6 +3,12 @@
 # eps 1e-8, refined grid 11 per dimension (the thesis skips Grid/Cheby here: 11^5 actions),
 # T_sim = 10 s, Ts = 0.005 s, reward (2.9), x_des = 0.01 m.
 defaults:
+  # chapters 2-4: fuzzy V-iteration and the Baseline deriver, no symbolic regression unless a
+  # combo picks one (the app's defaults are chapter 5's ESRL)
+  - override /learner: fuzzy_vi
+  - override /regressor: null
+  - override /fitter: null
+  - override /deriver: baseline
   - override /env: magman
   - override /env/reward: magman_ch2
 env:

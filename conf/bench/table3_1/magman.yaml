@@ -5,6 +5,12 @@
 # B: Table 3.1 is garbled (one cell "[21, 27]^T"); read as [27, 27] for magman. The state box is
 # not given in chapter 3: Table 2.1's Magman2 box [0, 0.05] x [-0.39, 0.39] is used.
 defaults:
+  # chapters 2-4: fuzzy V-iteration and the Baseline deriver, no symbolic regression unless a
+  # combo picks one (the app's defaults are chapter 5's ESRL)
+  - override /learner: fuzzy_vi
+  - override /regressor: null
+  - override /fitter: null
+  - override /deriver: baseline
   - override /env: magman
   - override /env/reward: magman_ch3
 env:

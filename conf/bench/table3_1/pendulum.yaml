@@ -5,6 +5,12 @@
 # "[21, 27]^T" under Magman): read as B = [21, 21] for the pendulum (as Table 2.1) and
 # [27, 27] for magman. The proxy is trained on the fuzzy grid states (sr_data.counts = B).
 defaults:
+  # chapters 2-4: fuzzy V-iteration and the Baseline deriver, no symbolic regression unless a
+  # combo picks one (the app's defaults are chapter 5's ESRL)
+  - override /learner: fuzzy_vi
+  - override /regressor: null
+  - override /fitter: null
+  - override /deriver: baseline
   - override /env: pendulum
   - override /env/reward: pendulum_ch3
 env:

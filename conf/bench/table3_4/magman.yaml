@@ -3,6 +3,12 @@
 # (B_U = [3,3] in [0, 0.6]), B_X = [21,21], gamma 0.99, eps 1e-8, x_des = [0.01, 0], Ts = 0.01 s,
 # T_sim = 3 s, 100 initial states (3.2.1). Reward: the chapter-3 preset (3.13).
 defaults:
+  # chapters 2-4: fuzzy V-iteration and the Baseline deriver, no symbolic regression unless a
+  # combo picks one (the app's defaults are chapter 5's ESRL)
+  - override /learner: fuzzy_vi
+  - override /regressor: null
+  - override /fitter: null
+  - override /deriver: baseline
   - override /env: magman
   - override /env/reward: magman_ch3
 env:

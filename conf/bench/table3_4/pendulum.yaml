@@ -3,6 +3,12 @@
 # gamma 0.95, eps 1e-4, x_des = [0,0], Ts = 0.02 s, T_sim = 3 s, 100 initial states (3.2.1).
 # Reward: (3.14) maximises rho(f(x,u)), the reward of the next state: the chapter-3 preset (3.12).
 defaults:
+  # chapters 2-4: fuzzy V-iteration and the Baseline deriver, no symbolic regression unless a
+  # combo picks one (the app's defaults are chapter 5's ESRL)
+  - override /learner: fuzzy_vi
+  - override /regressor: null
+  - override /fitter: null
+  - override /deriver: baseline
   - override /env: pendulum
   - override /env/reward: pendulum_ch3
 env:

@@ -3,6 +3,12 @@
 # B_X = [31,31], gamma 0.95, eps 1e-4, x_des = [0.035, 0], Ts = 0.01 s (the table; the text
 # says 0.005), T_sim = 3 s, reward (4.20), 100 initial states.
 defaults:
+  # chapters 2-4: fuzzy V-iteration and the Baseline deriver, no symbolic regression unless a
+  # combo picks one (the app's defaults are chapter 5's ESRL)
+  - override /learner: fuzzy_vi
+  - override /regressor: null
+  - override /fitter: null
+  - override /deriver: baseline
   - override /env: magman
   - override /env/reward: magman_ch4
 env:

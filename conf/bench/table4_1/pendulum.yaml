@@ -4,6 +4,12 @@
 # Table 4.1; 61x61 (the BF sample grid) is used for the near-optimal V^D. SR samples: 31x31
 # (SNGP) or 61x61 (BFs), set by the combo.
 defaults:
+  # chapters 2-4: fuzzy V-iteration and the Baseline deriver, no symbolic regression unless a
+  # combo picks one (the app's defaults are chapter 5's ESRL)
+  - override /learner: fuzzy_vi
+  - override /regressor: null
+  - override /fitter: null
+  - override /deriver: baseline
   - override /env: pendulum
   - override /env/reward: pendulum_ch4
 env:

@@ -4,6 +4,8 @@
 # bench=table4_1/pendulum; the V goes straight to the deriver, no fuzzy V-iteration).
 defaults:
   - override /learner: approx_vi
+  - override /regressor: null  # the learner fits inside its loop; no second fit after it
+  - override /fitter: null
 learner:
   regressor: sngp
   regressor_config:
