@@ -96,23 +96,24 @@ class Ipopt:
             target = np.array([2 * np.pi * np.round(x0[0] / (2 * np.pi)), 0.0])
             Xg = np.linspace(x0, target, N + 1).T
         zg = np.r_[Xg.T.ravel(), np.zeros(N)]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = self.solver(x0=zg, p=x0, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
-        dt = time.perf_counter() - t0
+        dt, cpu = time.perf_counter() - t0, time.process_time() - c0
         st = self.solver.stats()
         z = np.asarray(out["x"]).ravel()
         X = z[:2 * (N + 1)].reshape(N + 1, 2)
         res = max(abs(np.sin(X[-1, 0])), abs(X[-1, 1]), max(0.0, -np.cos(X[-1, 0])))
         ok = st["return_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and res < 1e-6
-        return {"ok": bool(ok), "cost": float(out["f"]), "time": dt, "iters": int(st["iter_count"]),
+        return {"ok": bool(ok), "cost": float(out["f"]), "time": dt, "cpu": cpu, "iters": int(st["iter_count"]),
                 "status": st["return_status"]}
 
 
 def run_esrl(env, x0s, N, cfg, seed):
-    t0 = time.perf_counter()
+    """(rows, wall time, CPU time of this process) of optimize over all x0s."""
+    t0, c0 = time.perf_counter(), time.process_time()
     trajs = optimize(env, x0s, cfg, np.random.default_rng(seed), horizon=N, search=False)
-    total = time.perf_counter() - t0
-    return [{"ok": t.ok, "cost": float(t.cost) if t.ok else float("nan"), "status": t.status} for t in trajs], total
+    total, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return [{"ok": t.ok, "cost": float(t.cost) if t.ok else float("nan"), "status": t.status} for t in trajs], total, cpu
 
 
 def summarize(rows, key="cost"):
@@ -143,36 +144,38 @@ def main() -> None:
 
     # --- A: swing-up from [pi, 0] -------------------------------------------------------------
     x0 = np.array([np.pi, 0.0])
-    e_rows, e_time = run_esrl(env, x0[None], N, cfg, args.seed)
+    e_rows, e_time, e_cpu = run_esrl(env, x0[None], N, cfg, args.seed)
     print(f"\n[A] swing-up from [pi, 0], N = {N}")
-    print(f"  esrl     : ok={e_rows[0]['ok']} cost={e_rows[0]['cost']:.3f} time={e_time:.3f} s")
+    print(f"  esrl     : ok={e_rows[0]['ok']} cost={e_rows[0]['cost']:.3f} time={e_time:.3f} s (cpu {e_cpu:.3f} s)")
     swing = {"esrl": {**e_rows[0], "time": e_time}}
     for init in ("const", "lin"):
         r = ip.solve(x0, init)
         swing[f"ipopt_{init}"] = r
         gap = 100 * (e_rows[0]["cost"] - r["cost"]) / r["cost"]
-        print(f"  ipopt {init:5s}: ok={r['ok']} cost={r['cost']:.3f} time={r['time']:.3f} s iters={r['iters']} "
+        print(f"  ipopt {init:5s}: ok={r['ok']} cost={r['cost']:.3f} time={r['time']:.3f} s (cpu {r['cpu']:.3f} s) iters={r['iters']} "
               f"({r['status']}); esrl cost vs this: {gap:+.2f} %")
     print(f"  load: {os.getloadavg()}")
 
     # --- B: quasi-random initial states -------------------------------------------------------
     K = args.n_states
     X0 = quasi_random_states(env, K, "sobol", args.seed)
-    e_rows, e_total = run_esrl(env, X0, N, cfg, args.seed)
+    e_rows, e_total, e_cpu = run_esrl(env, X0, N, cfg, args.seed)
     ip_rows = {init: [ip.solve(x, init) for x in X0] for init in ("const", "lin")}
     print(f"\n[B] {K} Sobol initial states in [-pi, pi] x [-30, 30], N = {N}")
     print(f"  esrl       : success {sum(r['ok'] for r in e_rows)}/{K}, median cost {summarize(e_rows):.3f}, "
-          f"time {e_total / K:.3f} s per state (total {e_total:.1f} s, batches of {cfg.batch_states})")
+          f"time {e_total / K:.3f} s per state (cpu {e_cpu / K:.3f}; total {e_total:.1f} s, batches of {cfg.batch_states})")
     for init, rows in ip_rows.items():
         times = [r["time"] for r in rows]
         both = [(e["cost"], r["cost"]) for e, r in zip(e_rows, rows) if e["ok"] and r["ok"]]
         within = sum(ec <= 1.01 * ic for ec, ic in both)
         better = sum(ec < 0.99 * ic for ec, ic in both)
         print(f"  ipopt {init:5s}: success {sum(r['ok'] for r in rows)}/{K}, median cost {summarize(rows):.3f}, "
-              f"median time {statistics.median(times):.3f} s (mean {statistics.mean(times):.3f}); "
+              f"median time {statistics.median(times):.3f} s (mean {statistics.mean(times):.3f}, "
+              f"cpu median {statistics.median(r['cpu'] for r in rows):.3f}); "
               f"where both succeed ({len(both)}): esrl within 1 % on {within}, >1 % better on {better}")
     print(f"  load after: {os.getloadavg()}")
     out = {"swing_up": swing, "states": X0.tolist(), "esrl": e_rows, "esrl_time_per_state": e_total / K,
+           "esrl_cpu_per_state": e_cpu / K,
            "ipopt": ip_rows, "load": os.getloadavg(), "horizon": N}
     path = os.environ.get("BENCH_TRAJOPT_JSON")
     if path:
