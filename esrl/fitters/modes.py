@@ -166,8 +166,11 @@ class ModeABCConfig:
     warm_start: bool = True
     #: rebuild (cold solve) when more feature columns than this changed since the previous call
     warm_max_changed: int = 4
-    #: seconds per LP solve
-    time_limit: float = 60.0
+    #: seconds per LP solve; a solve that runs out counts as failed (worst fitness). Normal
+    #: solves take 0.01-0.3 s (N = 1000, K = 1000, q = 30, loaded machine); HiGHS was seen
+    #: stalling for a minute on nearly rank-deficient SNGP feature sets, and a long limit let a
+    #: few such candidates eat most of an evolution's time
+    time_limit: float = 3.0
 
     def __post_init__(self) -> None:
         if not (self.w1 >= 0 and self.w2 > 0 and self.w3 > 0):
