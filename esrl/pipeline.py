@@ -92,6 +92,9 @@ def prepare(cfg: DictConfig) -> Prepared:
 
 def _structured(schema, node):
     try:
+        # resolve while the node is still attached to the whole config, so that interpolations
+        # of other keys (eval.initial_state_seed='${seed}') work
+        node = OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
         return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(schema), node))
     except ConfigError:
         raise
