@@ -30,6 +30,7 @@ import numpy as np
 
 import esrl
 from esrl.trajopt import TrajOptConfig, optimize
+from esrl.trajopt.horizon import batch_size
 from esrl.trajopt.sampler import quasi_random_states
 
 CH5 = dict(name="pseudo_huber", on="state", q=[100.0, 1.0], r=[0.1], scale=1.0, cos_dims=[0])
@@ -128,7 +129,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--n-starts", type=int, default=8)
     ap.add_argument("--batch-states", type=int, default=TrajOptConfig.batch_states,
-                    help="initial states optimised together (default: the TrajOptConfig default)")
+                    help="initial states optimised together (default 0: automatic, see trajopt.horizon.batch_size)")
     args = ap.parse_args()
     env = make_env()
     N = args.horizon
@@ -163,7 +164,7 @@ def main() -> None:
     ip_rows = {init: [ip.solve(x, init) for x in X0] for init in ("const", "lin")}
     print(f"\n[B] {K} Sobol initial states in [-pi, pi] x [-30, 30], N = {N}")
     print(f"  esrl       : success {sum(r['ok'] for r in e_rows)}/{K}, median cost {summarize(e_rows):.3f}, "
-          f"time {e_total / K:.3f} s per state (cpu {e_cpu / K:.3f}; total {e_total:.1f} s, batches of {cfg.batch_states})")
+          f"time {e_total / K:.3f} s per state (cpu {e_cpu / K:.3f}; total {e_total:.1f} s, batches of {batch_size(env, cfg, N)})")
     for init, rows in ip_rows.items():
         times = [r["time"] for r in rows]
         both = [(e["cost"], r["cost"]) for e, r in zip(e_rows, rows) if e["ok"] and r["ok"]]

@@ -81,16 +81,18 @@ class TrajOptConfig:
     #: multi-start: stop a start whose cost exceeds prune_factor x the best finished start of the
     #: same initial state (0: never)
     prune_factor: float = 1.5
-    #: initial states solved together in one batch (every Python step serves all of them)
-    batch_states: int = 16
+    #: initial states solved together in one batch (every Python step serves all of them);
+    #: 0: automatic, as many as fit ``batch_elements`` (see ``batch_size``)
+    batch_states: int = 0
+    batch_elements: int = 4_000_000
     #: true re-simulation must match the optimiser's states to this fraction of the state box
     verify_tol: float = 1e-6
 
     def __post_init__(self) -> None:
         if isinstance(self.solver, dict):
             self.solver = SolverConfig(**self.solver)
-        for name in ("horizon_max", "horizon_min", "n_starts", "probe_max_iterations", "batch_states",
-                     "horizon_probes"):
+        for name in ("horizon_max", "horizon_min", "n_starts", "probe_max_iterations", "horizon_probes",
+                     "batch_elements"):
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or v < 1:
                 raise ConfigError(f"{name} = {v} is invalid: must be an integer >= 1")
@@ -106,6 +108,8 @@ class TrajOptConfig:
             raise ConfigError(f"horizon_rel_tol = {self.horizon_rel_tol} is invalid: must be >= 0")
         if isinstance(self.retries, bool) or int(self.retries) != self.retries or self.retries < 0:
             raise ConfigError(f"retries = {self.retries} is invalid: must be an integer >= 0")
+        if isinstance(self.batch_states, bool) or int(self.batch_states) != self.batch_states or self.batch_states < 0:
+            raise ConfigError(f"batch_states = {self.batch_states} is invalid: an integer >= 1, or 0 (automatic)")
         if not (self.probe_cost_margin >= 0):
             raise ConfigError(f"probe_cost_margin = {self.probe_cost_margin} is invalid: must be >= 0")
         if not (self.prune_factor == 0 or self.prune_factor >= 1):
@@ -383,6 +387,17 @@ def search_horizon(env, traj: Trajectory, cfg: TrajOptConfig, J_ref: float | Non
     return search_horizons(env, [traj], cfg, None if J_ref is None else [J_ref], None if lo is None else [lo])[0]
 
 
+def batch_size(env, cfg: TrajOptConfig, horizon: int | None = None) -> int:
+    """Initial states per batch: ``batch_states``, or (0) as many as keep the largest per-step
+    arrays (starts x N x n x (n + m) doubles: the gains and Jacobians of a batch) within
+    ``batch_elements``, between 1 and 48 (pendulum and magman 48, drone 8)."""
+    if cfg.batch_states:
+        return int(cfg.batch_states)
+    N = int(horizon or cfg.horizon_max)
+    per_state = max(1, cfg.n_starts * N * env.n_states * (env.n_states + env.n_actions))
+    return int(min(48, max(1, cfg.batch_elements // per_state)))
+
+
 def optimize(env, x0s: np.ndarray, cfg: TrajOptConfig, rng: np.random.Generator,
              horizon: int | None = None, search: bool = True) -> list[Trajectory]:
     """Optimal trajectories from every x0 (batches of ``batch_states``).
@@ -397,8 +412,9 @@ def optimize(env, x0s: np.ndarray, cfg: TrajOptConfig, rng: np.random.Generator,
     N_max = int(horizon or cfg.horizon_max)
     x0s = np.atleast_2d(np.asarray(x0s, dtype=np.float64))
     out: list[Trajectory] = []
-    for b0 in range(0, len(x0s), cfg.batch_states):
-        xb = x0s[b0:b0 + cfg.batch_states]
+    bs = batch_size(env, cfg, N_max)
+    for b0 in range(0, len(x0s), bs):
+        xb = x0s[b0:b0 + bs]
         K = len(xb)
         sol: list[Trajectory | None] = [None] * K
         lo = [cfg.horizon_min - 1] * K

@@ -27,7 +27,7 @@ import numpy as np
 
 from esrl.fitters.base import FitData
 from esrl.registry import ConfigError
-from esrl.trajopt.horizon import TrajOptConfig, Trajectory, optimize
+from esrl.trajopt.horizon import TrajOptConfig, Trajectory, batch_size, optimize
 
 log = logging.getLogger(__name__)
 
@@ -253,7 +253,7 @@ def collect(env, cfg: TrajOptConfig, targets: CollectTargets, *, sampler: str = 
             raise RuntimeError(f"trajopt: drew {drawn} initial states ({len(failed)} failed) without reaching "
                                f"the targets (train {len(train)} trajectories / {sum(t.horizon for t in train)} "
                                f"samples, test {len(test)} / {sum(t.horizon for t in test)})")
-        k = min(cfg.batch_states, cap - drawn, _states_wanted(train, test, targets, cfg.horizon_max))
+        k = min(batch_size(env, cfg), cap - drawn, _states_wanted(train, test, targets, cfg.horizon_max))
         x0s = quasi_random_states(env, k, sampler, seed, skip=drawn)
         drawn += k
         for t in optimize(env, x0s, cfg, rng):
