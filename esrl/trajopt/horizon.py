@@ -413,6 +413,9 @@ def optimize(env, x0s: np.ndarray, cfg: TrajOptConfig, rng: np.random.Generator,
     x0s = np.atleast_2d(np.asarray(x0s, dtype=np.float64))
     out: list[Trajectory] = []
     bs = batch_size(env, cfg, N_max)
+    # equal batches (a small last batch would cost about as many Python steps as a full one)
+    n_batches = max(1, int(round(len(x0s) / bs)))
+    bs = max(1, int(np.ceil(len(x0s) / n_batches)))
     for b0 in range(0, len(x0s), bs):
         xb = x0s[b0:b0 + bs]
         K = len(xb)
