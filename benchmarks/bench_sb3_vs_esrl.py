@@ -241,7 +241,7 @@ def model_size(path: Path) -> dict:
 
 
 def run_esrl(overrides: list[str], run_dir: Path, seed: int, reuse: bool) -> dict:
-    run_dir = Path(run_dir)
+    run_dir = Path(run_dir).resolve()
     metrics_path = run_dir / "metrics.json"
     wall_path = run_dir / "bench_wall.json"
     if not (reuse and metrics_path.exists()):
