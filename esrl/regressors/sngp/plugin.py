@@ -61,7 +61,9 @@ class SNGPConfig:
     constants: list[float] = field(default_factory=lambda: [0.0, 1.0, 2.0, 3.0])
     max_features: int = 30
     max_depth: int = 5
-    generations: int | None = 1500
+    #: v3: G_max. The default keeps the default run (ESRL on the pendulum) within a few minutes;
+    #: the thesis settings (Tables 5.2/5.4: 1500, 5.6: 2000, 4.1: 500) are in the bench/combo presets
+    generations: int | None = 300
     epochs: int = 1
     threads: int = 10
     workers: int = 1
