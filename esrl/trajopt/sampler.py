@@ -215,8 +215,8 @@ class CollectTargets:
 def _states_wanted(train, test, targets: CollectTargets, horizon_max: int) -> int:
     """How many more initial states the targets still need (at least 1): the missing
     trajectories, or the missing samples over the mean horizon so far (N_max / 2 before any),
-    whichever is more, for train and test together. Keeps the last batch from optimising
-    states whose trajectories would be thrown away."""
+    whichever is more, for train and test together, plus 25 %. Keeps the last batch from
+    optimising many states whose trajectories would be thrown away."""
     done = list(train) + list(test)
     mean_h = float(np.mean([t.horizon for t in done])) if done else max(1.0, horizon_max / 2.0)
 
@@ -224,8 +224,10 @@ def _states_wanted(train, test, targets: CollectTargets, horizon_max: int) -> in
         miss_s = max(0, n_samp - sum(t.horizon for t in ts))
         return max(0, n_traj - len(ts), int(np.ceil(miss_s / max(mean_h, 1.0))))
 
-    return max(1, need(train, targets.n_train_trajectories, targets.n_train_samples) +
-               need(test, targets.n_test_trajectories, targets.n_test_samples))
+    n = need(train, targets.n_train_trajectories, targets.n_train_samples) + \
+        need(test, targets.n_test_trajectories, targets.n_test_samples)
+    # 25 % more: a few surplus states in a big batch cost far less than one more small batch
+    return max(1, int(np.ceil(1.25 * n)))
 
 
 def collect(env, cfg: TrajOptConfig, targets: CollectTargets, *, sampler: str = "sobol", seed: int = 0,
