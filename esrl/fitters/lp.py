@@ -207,6 +207,9 @@ class RowLP:
     #: iterations, 10-50 ms). The time cap is 20x a typical warm solve, so machine load does
     #: not normally decide which path is taken.
     WARM_ITERATION_LIMIT = 5000
+    #: solvers tried, in this order, after a cold dual simplex solve failed numerically
+    FALLBACKS = (("simplex_strategy", 4), ("solver", "ipm"))
+    DEFAULTS = {"simplex_strategy": 1, "solver": "choose"}
     WARM_TIME_LIMIT = 1.0
 
     def build(self, A: np.ndarray, cost, lo, hi) -> None:
@@ -265,6 +268,20 @@ class RowLP:
             self._run(False)
             status = h.getModelStatus()
             warm = False
+        if status not in (Status.kOptimal, Status.kUnbounded, Status.kUnboundedOrInfeasible, Status.kInfeasible):
+            # a cold dual simplex that ended in numerical trouble (HiGHS: "unknown", time limit):
+            # the primal simplex and then the interior-point method get one try each
+            for option, value in self.FALLBACKS:
+                log.debug("cold HiGHS solve ended with %s; retrying with %s = %s", status_text(status), option, value)
+                h.clearSolver()
+                h.setOptionValue(option, value)
+                try:
+                    self._run(False)
+                finally:
+                    h.setOptionValue(option, self.DEFAULTS[option])
+                status = h.getModelStatus()
+                if status in (Status.kOptimal, Status.kUnbounded, Status.kUnboundedOrInfeasible, Status.kInfeasible):
+                    break
         info = h.getInfo()
         self.has_basis = status == Status.kOptimal or bool(h.getBasis().valid)
         if status != Status.kOptimal:

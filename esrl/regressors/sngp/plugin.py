@@ -243,6 +243,9 @@ class SNGPRegressor(Regressor):
         eng = Engine(pop, fitter, slices, settings, thread_rng(seed, 1 << 30, 0), ctx.variable_names,
                      features_hint=best.state.get("features"))
         info["evolved_fitness"] = eng.fitness
+        if not math.isfinite(eng.fitness) and math.isfinite(best.fitness):
+            log.warning("sngp: the refit of the best population failed (fitness %s, evolved %.6g); the model "
+                        "is the intercept only", eng.fitness, best.fitness)
         feats, coef, fit = eng.features, eng.coef, eng.fitness
         if cfg.prune_tol is not None and cfg.version != "v1":
             feats, coef, fit = prune_model(eng, cfg.prune_tol)
