@@ -27,4 +27,7 @@ def classic(args) -> list[str]:
         if key in keys or ("combo" in keys and key in ("regressor", "fitter")):
             continue
         added.append(item)
-    return args + added
+    # flags (-m, --help) first, as argparse wants them; the test's own overrides last, so its
+    # sweep parameters stay the last overrides of a job (the sweep index shows them)
+    flags = [a for a in args if a.startswith("-")]
+    return flags + added + [a for a in args if not a.startswith("-")]
