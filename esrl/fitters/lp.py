@@ -23,6 +23,7 @@ import os
 from collections import OrderedDict
 import sys
 import threading
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import highspy
@@ -162,6 +163,26 @@ def solve_ldp(G: np.ndarray, h: np.ndarray, zero_tol: float = 1e-10) -> tuple[st
     return "optimal", -r[:-1] / r[-1]
 
 
+class _Robust(threading.local):
+    active = False
+
+
+_robust = _Robust()
+
+
+@contextmanager
+def robust_solves():
+    """Within this block a cold solve that fails numerically is retried with the primal simplex and
+    then the interior-point method. Too costly inside an evolution (a failed candidate is just
+    rejected there); meant for final refits, whose failure would lose the evolved model."""
+    before = _robust.active
+    _robust.active = True
+    try:
+        yield
+    finally:
+        _robust.active = before
+
+
 @dataclass
 class LPSolution:
     status: object
@@ -268,7 +289,8 @@ class RowLP:
             self._run(False)
             status = h.getModelStatus()
             warm = False
-        if status not in (Status.kOptimal, Status.kUnbounded, Status.kUnboundedOrInfeasible, Status.kInfeasible):
+        if _robust.active and status not in (Status.kOptimal, Status.kUnbounded, Status.kUnboundedOrInfeasible,
+                                             Status.kInfeasible):
             # a cold dual simplex that ended in numerical trouble (HiGHS: "unknown", time limit):
             # the primal simplex and then the interior-point method get one try each
             for option, value in self.FALLBACKS:

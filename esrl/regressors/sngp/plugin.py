@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from esrl.fitters.lp import robust_solves
 from esrl.models.functions import available as available_functions
 from esrl.models.functions import function_set
 from esrl.registry import ConfigError, register
@@ -238,17 +239,19 @@ class SNGPRegressor(Regressor):
                       list(variable_names) if variable_names is not None else None)
         best, info, archive = run_schedule(ctx, cfg.version, cfg.generations, cfg.threads, cfg.epochs,
                                            cfg.workers, cfg.time_budget_s, cfg.target_fitness, warm_start)
-        # rebuild the best population here, refit, prune, make the model
-        pop = Population.from_state(best.state, X)
-        eng = Engine(pop, fitter, slices, settings, thread_rng(seed, 1 << 30, 0), ctx.variable_names,
-                     features_hint=best.state.get("features"))
-        info["evolved_fitness"] = eng.fitness
-        if not math.isfinite(eng.fitness) and math.isfinite(best.fitness):
-            log.warning("sngp: the refit of the best population failed (fitness %s, evolved %.6g); the model "
-                        "is the intercept only", eng.fitness, best.fitness)
-        feats, coef, fit = eng.features, eng.coef, eng.fitness
-        if cfg.prune_tol is not None and cfg.version != "v1":
-            feats, coef, fit = prune_model(eng, cfg.prune_tol)
+        # rebuild the best population here, refit, prune, make the model (LP fitters: with the
+        # fallback solvers, so that a numerically unlucky cold solve does not lose the model)
+        with robust_solves():
+            pop = Population.from_state(best.state, X)
+            eng = Engine(pop, fitter, slices, settings, thread_rng(seed, 1 << 30, 0), ctx.variable_names,
+                         features_hint=best.state.get("features"))
+            info["evolved_fitness"] = eng.fitness
+            if not math.isfinite(eng.fitness) and math.isfinite(best.fitness):
+                log.warning("sngp: the refit of the best population failed (fitness %s, evolved %.6g); the "
+                            "model is the intercept only", eng.fitness, best.fitness)
+            feats, coef, fit = eng.features, eng.coef, eng.fitness
+            if cfg.prune_tol is not None and cfg.version != "v1":
+                feats, coef, fit = prune_model(eng, cfg.prune_tol)
         if coef is None:
             coef = np.zeros(len(feats) + 1)
         coef = np.array(coef, dtype=np.float64)
