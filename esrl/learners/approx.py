@@ -74,6 +74,7 @@ from esrl.derivers import bellman
 from esrl.fitters.base import FitData
 from esrl.learners.base import Learner, LearnResult
 from esrl.learners.dataset import SAMPLERS, sample_states
+from esrl.models.fuzzy import check_grid_counts
 from esrl.registry import ConfigError, build_config, get, register
 
 log = logging.getLogger(__name__)
@@ -151,15 +152,7 @@ class ApproxConfig:
         if self.support not in ("current",) + SAMPLERS[1:]:
             raise ConfigError(f"support = {self.support!r} is invalid; valid: current, "
                               f"{', '.join(SAMPLERS[1:])}")
-        counts = list(self.counts)
-        if self.states == "grid":
-            if not counts:
-                raise ConfigError("counts = [] is invalid: give the number of grid points per state dimension")
-            for i, c in enumerate(counts):
-                if isinstance(c, bool) or int(c) != c or c < 2:
-                    raise ConfigError(f"counts[{i}] = {c} is invalid: every count must be an integer >= 2 "
-                                      f"(counts = {counts})")
-        self.counts = [int(c) for c in counts]
+        self.counts = check_grid_counts(self.counts) if self.states == "grid" else [int(c) for c in self.counts]
         if self.n_states < 1:
             raise ConfigError(f"n_states = {self.n_states} is invalid: must be >= 1")
         if self.n_support < 1:

@@ -39,7 +39,7 @@ import scipy.sparse.linalg as spla
 
 from esrl.derivers import bellman
 from esrl.learners.base import Learner, LearnResult
-from esrl.models.fuzzy import FuzzyV, TriangularBasis
+from esrl.models.fuzzy import FuzzyV, TriangularBasis, check_grid_counts
 from esrl.registry import ConfigError, register
 
 log = logging.getLogger(__name__)
@@ -97,14 +97,7 @@ class FuzzyVIConfig:
             raise ConfigError(f"tie_tolerance = {self.tie_tolerance} is invalid: must be in (0, 1]")
         if self.max_pairs < 1:
             raise ConfigError(f"max_pairs = {self.max_pairs} is invalid: must be >= 1")
-        counts = list(self.counts)
-        if not counts:
-            raise ConfigError("counts = [] is invalid: give the number of grid points per state dimension")
-        for i, c in enumerate(counts):
-            if isinstance(c, bool) or int(c) != c or c < 2:
-                raise ConfigError(f"counts[{i}] = {c} is invalid: every count must be an integer >= 2 "
-                                  f"(counts = {counts})")
-        self.counts = [int(c) for c in counts]
+        self.counts = check_grid_counts(self.counts)
         self.actions = bellman.parse_action_values(self.actions, "actions")
 
 

@@ -39,6 +39,20 @@ import scipy.sparse as sp
 
 from esrl.models.base import VModel
 
+
+def check_grid_counts(counts, name: str = "counts") -> list[int]:
+    """Grid points per state dimension as ints; ConfigError naming the bad entry (each must be >= 2)."""
+    from esrl.registry import ConfigError
+
+    counts = list(counts)
+    if not counts:
+        raise ConfigError(f"{name} = [] is invalid: give the number of grid points per state dimension")
+    for i, c in enumerate(counts):
+        if isinstance(c, bool) or int(c) != c or c < 2:
+            raise ConfigError(f"{name}[{i}] = {c} is invalid: every count must be an integer >= 2 "
+                              f"({name} = {counts})")
+    return [int(c) for c in counts]
+
 _FORMAT = "esrl.fuzzy_v/1"
 
 

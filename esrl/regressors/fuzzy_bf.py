@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from esrl.models.fuzzy import FuzzyV, TriangularBasis
+from esrl.models.fuzzy import FuzzyV, TriangularBasis, check_grid_counts
 from esrl.regressors.base import RegressionResult, Regressor
 from esrl.registry import ConfigError, register
 
@@ -62,14 +62,7 @@ class FuzzyBFConfig:
     max_feature_bytes: int = 4 * 1024**3
 
     def __post_init__(self) -> None:
-        counts = list(self.counts)
-        if not counts:
-            raise ConfigError("counts = [] is invalid: give the number of grid points per state dimension")
-        for i, c in enumerate(counts):
-            if isinstance(c, bool) or int(c) != c or c < 2:
-                raise ConfigError(f"counts[{i}] = {c} is invalid: every count must be an integer >= 2 "
-                                  f"(counts = {counts})")
-        self.counts = [int(c) for c in counts]
+        self.counts = check_grid_counts(self.counts)
         if self.redundancy not in REDUNDANCY:
             raise ConfigError(f"redundancy = {self.redundancy!r} is invalid; valid: {', '.join(REDUNDANCY)}")
         if self.max_feature_bytes < 1:
