@@ -146,9 +146,9 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
 
     horizon = (sr_info or {}).get("horizon") if p.regressor is not None else None
     if horizon is not None and getattr(p.deriver.config, "horizon_from_model", False):
-        # ESRL (5.4): RSPD uses the horizon H estimated for the chosen model
-        p.deriver.config.horizon = max(1, int(horizon))
-        log.info("deriver=%s: horizon H = %d from the fitted model", p.deriver.plugin_name, p.deriver.config.horizon)
+        p.deriver.config.horizon = model_horizon(p.deriver.config, horizon)
+        log.info("deriver=%s: horizon H = %d from the fitted model (estimated %d)", p.deriver.plugin_name,
+                 p.deriver.config.horizon, int(horizon))
     p.deriver.bind(p.env, model)
     writer = None
     if cfg.output.log_trajectories:
@@ -207,6 +207,13 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
     write_json_atomic(job_dir / "metrics.json", out)
     print(results_table(out))
     return out
+
+
+def model_horizon(deriver_config, estimated) -> int:
+    """ESRL (5.4): the plan length H for the deriver from the horizon estimated for the chosen
+    model, raised to the deriver's ``min_model_horizon`` (1 when it has none)."""
+    floor = int(getattr(deriver_config, "min_model_horizon", 1))
+    return max(1, floor, int(estimated))
 
 
 def fit_symbolic(p: Prepared, numeric_model: Any, seed: int, job_dir: Path, save: bool):

@@ -136,6 +136,10 @@ class RSPDConfig:
     #: ESRL (5.4): use the horizon H that the horizon-weighted fitness estimated for the fitted
     #: model (set by the pipeline before binding); ``horizon`` is used when the model has none
     horizon_from_model: bool = True
+    #: the smallest horizon taken from a model (beyond the thesis): a model's H below it is raised.
+    #: The H estimated from a poorly fitted V can be too short to see the goal (pendulum: H = 3
+    #: gave 22 % success, the same model with H = 10 gave 100 %)
+    min_model_horizon: int = 10
     #: the prediction model f^s: "euler" (thesis) or "rk4" (exact; beyond the thesis)
     model: str = "euler"
     #: quasi-Newton iterations per decision (upper bound)
@@ -164,7 +168,8 @@ class RSPDConfig:
     def __post_init__(self) -> None:
         check_gamma(self.gamma)
         check_method(self.model)
-        for name, low in (("horizon", 1), ("iterations", 1), ("random_starts", 0), ("min_horizon", 1), ("memory", 1)):
+        for name, low in (("horizon", 1), ("iterations", 1), ("random_starts", 0), ("min_horizon", 1), ("memory", 1),
+                          ("min_model_horizon", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or v < low:
                 raise ConfigError(f"{name} = {v} is invalid: must be an integer >= {low}")
