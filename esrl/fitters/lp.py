@@ -33,6 +33,8 @@ log = logging.getLogger(__name__)
 
 INF = highspy.kHighsInf
 Status = highspy.HighsModelStatus
+#: outcomes that answer the LP (optimal, or no finite optimum); anything else is a solver failure
+SETTLED = (Status.kOptimal, Status.kUnbounded, Status.kUnboundedOrInfeasible, Status.kInfeasible)
 
 #: largest |feature value| passed to HiGHS; HiGHS treats |a| >= 1e15 as infinite and large values
 #: ruin its scaling, so candidates beyond this are rejected as numerically unusable
@@ -281,16 +283,14 @@ class RowLP:
         warm = self.has_basis
         self._run(warm)
         status = h.getModelStatus()
-        if warm and status not in (Status.kOptimal, Status.kUnbounded, Status.kUnboundedOrInfeasible,
-                                   Status.kInfeasible):
+        if warm and status not in SETTLED:
             # a warm start that stalled (iteration or time cap) or ended in a solver error: solve cold
             log.debug("warm HiGHS solve ended with %s; retrying cold", status_text(status))
             h.clearSolver()
             self._run(False)
             status = h.getModelStatus()
             warm = False
-        if _robust.active and status not in (Status.kOptimal, Status.kUnbounded, Status.kUnboundedOrInfeasible,
-                                             Status.kInfeasible):
+        if _robust.active and status not in SETTLED:
             # a cold dual simplex that ended in numerical trouble (HiGHS: "unknown", time limit):
             # the primal simplex and then the interior-point method get one try each
             for option, value in self.FALLBACKS:
@@ -302,7 +302,7 @@ class RowLP:
                 finally:
                     h.setOptionValue(option, self.DEFAULTS[option])
                 status = h.getModelStatus()
-                if status in (Status.kOptimal, Status.kUnbounded, Status.kUnboundedOrInfeasible, Status.kInfeasible):
+                if status in SETTLED:
                     break
         info = h.getInfo()
         self.has_basis = status == Status.kOptimal or bool(h.getBasis().valid)

@@ -13,66 +13,9 @@ import pytest
 
 import esrl
 from esrl import ConfigError
-from esrl.envs.base import Env, wrap_angle
 from esrl.models.symbolic import SymbolicV
 from esrl.regressors.fuzzy_bf import FuzzyBFV
-
-
-class _Fake(Env):
-    def __init__(self, low, high, alow, ahigh, wrap=()):
-        self.state_low, self.state_high = np.asarray(low, float), np.asarray(high, float)
-        self.action_low, self.action_high = np.asarray(alow, float), np.asarray(ahigh, float)
-        self.wrap_mask = np.zeros(self.state_low.size, dtype=bool)
-        self.wrap_mask[list(wrap)] = True
-        self.wrap_dims = tuple(wrap)
-        self.goal = np.zeros(self.state_low.size)
-        self.dt = 1.0
-        self.n_steps = 0
-
-    @property
-    def n_states(self):
-        return self.state_low.size
-
-    @property
-    def n_actions(self):
-        return self.action_low.size
-
-
-class Chain(_Fake):
-    """x' = clip(x + u, 0, L), rho = -|x| - c|u|: nodes map onto nodes, closed-form V."""
-
-    state_names, action_names = ("x",), ("u",)
-
-    def __init__(self, L=6, cost=0.1):
-        super().__init__([0.0], [float(L)], [-1.0], [1.0])
-        self.cost = cost
-
-    def step(self, x, u):
-        self.n_steps += 1
-        return np.clip(np.asarray(x, float) + np.asarray(u, float), self.state_low, self.state_high)
-
-    def reward(self, x, u, x_next):
-        return -np.abs(x[:, 0]) - self.cost * np.abs(u[:, 0])
-
-
-class ToyPendulum(_Fake):
-    """Damped pendulum-like system, wrapped angle: next states fall between the nodes."""
-
-    state_names, action_names = ("alpha", "omega"), ("u",)
-
-    def __init__(self, dt=0.1):
-        super().__init__([-np.pi, -8.0], [np.pi, 8.0], [-2.0], [2.0], wrap=(0,))
-        self.dt = dt
-
-    def step(self, x, u):
-        self.n_steps += 1
-        x = np.asarray(x, float)
-        a, w = x[:, 0], x[:, 1]
-        w2 = np.clip(w + self.dt * (3.0 * np.sin(a) - 0.2 * w + 4.0 * u[:, 0]), -8.0, 8.0)
-        return np.stack([wrap_angle(a + self.dt * w2), w2], axis=1)
-
-    def reward(self, x, u, x_next):
-        return -(np.abs(wrap_angle(x[:, 0])) * 5.0 + np.abs(x[:, 1]) + np.abs(u[:, 0]))
+from fuzzy_vi_fakes import Chain, ToyPendulum
 
 
 def chain_values(L, gamma, cost):
