@@ -8,6 +8,10 @@ maximised over the whole plan within the action box; f^s is the prediction model
 (:class:`esrl.derivers.model_step.ModelStep`: forward Euler as in the thesis, or the exact RK4
 step). H = 1 is QSPD's R^s(x, u).
 
+With ``path_weight`` epsilon > 0 (beyond the thesis) the rewards of the earlier steps are added with
+weight epsilon, J + epsilon sum_{k<H} rho(x_{k-1}, u_k, x_k): a tie-breaker between plans with equally good
+ends (see RSPDConfig.path_weight); their gradients enter the same adjoint pass.
+
 Gradient: exact, by the chain rule through the per-step Jacobians (an adjoint / backward pass, no
 finite differences): with lambda_H = d rho/dx_H + gamma grad V(x_H),
 
@@ -94,16 +98,23 @@ def plan_rollout(ms: ModelStep, X0: np.ndarray, P: np.ndarray, L: np.ndarray, ja
     return xs, Jx, Ju
 
 
-def plan_value(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: np.ndarray, L: np.ndarray) -> np.ndarray:
+def plan_value(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: np.ndarray, L: np.ndarray,
+               path_weight: float = 0.0) -> np.ndarray:
     """J (N,) of plans P (N, H, m) with lengths L (N,) from states X0 (N, n)."""
     L = np.asarray(L, dtype=np.int64)
     xs, _, _ = plan_rollout(ms, X0, P, L, jacobians=False)
     i = np.arange(len(L))
     xp, xL, uL = xs[L - 1, i], xs[L, i], P[i, L - 1]
-    return ms.reward(xp, uL, xL) + gamma * np.asarray(model.value(xL), dtype=np.float64).reshape(-1)
+    J = ms.reward(xp, uL, xL) + gamma * np.asarray(model.value(xL), dtype=np.float64).reshape(-1)
+    if path_weight:
+        for k in range(1, int(L.max())):  # the rewards of the steps before the last
+            a = L > k
+            J[a] += path_weight * ms.reward(xs[k - 1, a], P[a, k - 1], xs[k, a])
+    return J
 
 
-def plan_value_and_grad(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: np.ndarray, L: np.ndarray):
+def plan_value_and_grad(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: np.ndarray, L: np.ndarray,
+                        path_weight: float = 0.0):
     """(J (N,), dJ/dP (N, H, m)) by the adjoint pass (module docstring)."""
     L = np.asarray(L, dtype=np.int64)
     N, H, m = P.shape
@@ -118,14 +129,23 @@ def plan_value_and_grad(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: n
     term = drdxn + gamma * gv
     for k in range(int(L.max()), 0, -1):  # step k: x_k = f(x_{k-1}, u_k) with u_k = P[:, k - 1]
         end = L == k
+        mid = (L > k) if path_weight else None  # rows whose step k is before their last
         if end.any():
             lam[end] += term[end]
+        if path_weight and mid.any():
+            rk, ax, au, axn = ms.reward_gradients(xs[k - 1, mid], P[mid, k - 1], xs[k, mid])
+            J[mid] += path_weight * rk
+            lam[mid] += path_weight * axn
         G[:, k - 1] = np.einsum("bi,bij->bj", lam, Ju[k - 1])
         if end.any():
             G[end, k - 1] += drdu[end]
+        if path_weight and mid.any():
+            G[mid, k - 1] += path_weight * au
         lam = np.einsum("bi,bij->bj", lam, Jx[k - 1])
         if end.any():
             lam[end] += drdx[end]
+        if path_weight and mid.any():
+            lam[mid] += path_weight * ax
     return J, G
 
 
@@ -162,6 +182,13 @@ class RSPDConfig:
     xtol: float = 1e-9
     #: stop when the projected gradient (box units) is below gtol * max(1, |J|)
     gtol: float = 1e-10
+    #: weight epsilon of the rewards of the plan's steps before the last (beyond the thesis, whose
+    #: objective (5.4) counts the last step only). Why: many plans reach equally good end states, so
+    #: the last-step objective leaves the first action (the one applied) nearly free and the policy
+    #: chatters near the goal (pendulum, Table 5.3 state 29: R -29.3 against the reference's -2.4;
+    #: with 0.01: -3.7). A small epsilon breaks the tie towards the cheapest path; 1 (the plain sum
+    #: of rewards) makes the policy myopic, the fitted V being off the rewards' scale.
+    path_weight: float = 0.0
     #: not used by this deriver: accepted so that the Table 2.1 bench presets compose with it
     grid_points: list[int] = field(default_factory=list)
 
@@ -178,6 +205,8 @@ class RSPDConfig:
             raise ConfigError(f"min_horizon = {self.min_horizon} is invalid: must be <= horizon = {self.horizon}")
         if isinstance(self.seed, bool) or int(self.seed) != self.seed or self.seed < 0:
             raise ConfigError(f"seed = {self.seed} is invalid: must be an integer >= 0")
+        if not (np.isfinite(self.path_weight) and 0.0 <= self.path_weight <= 1.0):
+            raise ConfigError(f"path_weight = {self.path_weight} is invalid: must be a number in [0, 1]")
         for name in ("ftol", "xtol", "gtol"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
@@ -235,7 +264,8 @@ class RSPDDeriver(Deriver):
         if P.ndim == 2:
             P = P[:, :, None]
         L = np.full(len(P), P.shape[1]) if L is None else np.broadcast_to(np.asarray(L, np.int64), (len(P),))
-        return plan_value_and_grad(self.ms, self.model, self.config.gamma, np.atleast_2d(X), P, L)
+        return plan_value_and_grad(self.ms, self.model, self.config.gamma, np.atleast_2d(X), P, L,
+                                   self.config.path_weight)
 
     def act(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64)
@@ -246,7 +276,7 @@ class RSPDDeriver(Deriver):
             self.reset(X)
         c = self.config
         H, m = c.horizon, self.env.n_actions
-        gamma = c.gamma
+        gamma, pw = c.gamma, c.path_weight
         if c.adaptive_horizon:
             v_now = np.asarray(self.model.value(X), dtype=np.float64).reshape(K)
             if self._v_prev is not None:
@@ -284,7 +314,7 @@ class RSPDDeriver(Deriver):
         ms, model = self.ms, self.model
 
         def fg(U, rows):
-            J, G = plan_value_and_grad(ms, model, gamma, Xs[rows], U.reshape(len(rows), H, m), Ls[rows])
+            J, G = plan_value_and_grad(ms, model, gamma, Xs[rows], U.reshape(len(rows), H, m), Ls[rows], pw)
             return J, G.reshape(len(rows), H * m)
 
         # the shifted cached plan starts with the curvature scaling its optimisation ended with
@@ -304,7 +334,7 @@ class RSPDDeriver(Deriver):
             for j, i in enumerate(rows):
                 rem[j, :Lr[j]] = self.cache[i, self.index[i]:self.cache_len[i]]
             with np.errstate(all="ignore"):  # a diverging prediction is just a bad plan
-                v_cache[rows] = plan_value(ms, model, gamma, X[rows], rem, Lr)
+                v_cache[rows] = plan_value(ms, model, gamma, X[rows], rem, Lr, pw)
             v_cache = np.where(np.isnan(v_cache), -np.inf, v_cache)
         replace = ~has_cache | (v_cand >= v_cache)
         self.cache[replace] = p_cand[replace]

@@ -65,8 +65,8 @@ def states(env, name, k, seed):
 
 
 @pytest.mark.parametrize("name", ["pendulum", "drone"])
-@pytest.mark.parametrize("method", ["euler", "rk4"])
-def test_adjoint_gradient_vs_central_differences(name, method):
+@pytest.mark.parametrize("method,pw", [("euler", 0.0), ("rk4", 0.0), ("euler", 0.05), ("rk4", 0.3)])
+def test_adjoint_gradient_vs_central_differences(name, method, pw):
     env, V = env_and_v(name)
     ms = ModelStep(env, method)
     H = 5
@@ -76,8 +76,8 @@ def test_adjoint_gradient_vs_central_differences(name, method):
     lo, hi = env.action_low, env.action_high
     P = rng.uniform(lo + 0.1 * (hi - lo), hi - 0.1 * (hi - lo), size=(3, H, m))
     L = np.array([5, 3, 1])  # plans of different lengths in one batch
-    J, G = plan_value_and_grad(ms, V, 0.97, X0, P, L)
-    np.testing.assert_allclose(J, plan_value(ms, V, 0.97, X0, P, L), rtol=1e-13)
+    J, G = plan_value_and_grad(ms, V, 0.97, X0, P, L, pw)
+    np.testing.assert_allclose(J, plan_value(ms, V, 0.97, X0, P, L, pw), rtol=1e-13)
     Gfd = np.zeros_like(G)
     for k in range(H):
         for j in range(m):
@@ -85,7 +85,7 @@ def test_adjoint_gradient_vs_central_differences(name, method):
             Pp, Pm = P.copy(), P.copy()
             Pp[:, k, j] += e
             Pm[:, k, j] -= e
-            Gfd[:, k, j] = (plan_value(ms, V, 0.97, X0, Pp, L) - plan_value(ms, V, 0.97, X0, Pm, L)) / (2 * e)
+            Gfd[:, k, j] = (plan_value(ms, V, 0.97, X0, Pp, L, pw) - plan_value(ms, V, 0.97, X0, Pm, L, pw)) / (2 * e)
     assert np.all(G[1, 3:] == 0) and np.all(G[2, 1:] == 0)  # actions beyond a plan's length
     np.testing.assert_allclose(G, Gfd, rtol=1e-5, atol=1e-5 * np.abs(Gfd).max())
 
@@ -102,6 +102,33 @@ def test_objective_is_last_step_only():
     xH = ms.step(x, P[:, 3])
     ref = env.reward(x, P[:, 3], xH) + 0.9 * V.value(xH)
     np.testing.assert_allclose(plan_value(ms, V, 0.9, X0, P, np.array([4, 4])), ref, rtol=1e-13)
+
+
+def test_path_weight_adds_the_earlier_rewards():
+    """path_weight eps: J = eps sum_{k<L} rho(x_{k-1}, u_k, x_k) + rho(x_{L-1}, u_L, x_L) + gamma V(x_L),
+    per row up to its own length L."""
+    env, V = env_and_v("pendulum")
+    ms = ModelStep(env, "rk4")
+    X0 = states(env, "pendulum", 2, 5)
+    P = np.random.default_rng(2).uniform(-2, 2, size=(2, 4, 1))
+    L = np.array([4, 2])
+    ref = np.empty(2)
+    for b in range(2):
+        x, acc = X0[b:b + 1], 0.0
+        for k in range(L[b]):
+            xn = ms.step(x, P[b:b + 1, k])
+            r = env.reward(x, P[b:b + 1, k], xn)[0]
+            acc += (0.25 * r) if k < L[b] - 1 else r + 0.9 * V.value(xn)[0]
+            x = xn
+        ref[b] = acc
+    np.testing.assert_allclose(plan_value(ms, V, 0.9, X0, P, L, 0.25), ref, rtol=1e-13)
+    assert not np.allclose(plan_value(ms, V, 0.9, X0, P, L), ref)  # the earlier rewards do count
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.5, float("nan")])
+def test_path_weight_is_validated(bad):
+    with pytest.raises(ConfigError, match="path_weight"):
+        esrl.make("deriver", "rspd", path_weight=bad)
 
 
 @pytest.mark.parametrize("name", ["pendulum", "drone"])
@@ -135,7 +162,7 @@ def _scripted(monkeypatch, d, script):
         f[0] = v  # the first start wins
         return BoxResult(u=u, f=f, iterations=np.zeros(N, int), warm=np.full(N, np.nan), n_calls=1, n_rows=N)
 
-    def fake_value(ms, model, gamma, X, P, L):
+    def fake_value(ms, model, gamma, X, P, L, path_weight=0.0):
         calls["reeval"].append((X.copy(), [P[i, :L[i]].copy() for i in range(len(L))]))
         return np.array([sum(p[:, 0]) for p in calls["reeval"][-1][1]], dtype=float)  # V_cache := sum of actions
 
