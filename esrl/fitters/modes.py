@@ -69,8 +69,8 @@ import numpy as np
 
 from esrl.fitters.base import FitData, Fitter, FitResult
 from esrl.fitters.lp import MAX_ABS_COEFF, Status, WarmModels, solve_dense_qp, solve_ldp, status_text
-from esrl.fitters.mse import (bad_values, bellman_design, bounded_lstsq, check_coef_bound, condition_a_weights,
-                              failure, lstsq, same_q, take)
+from esrl.fitters.mse import (bad_values, bellman_design, bounded_lstsq, check_coef_bound, check_coef_norm,
+                              coef_bounds, condition_a_weights, failure, lstsq, same_q, take)
 from esrl.registry import ConfigError, register
 
 log = logging.getLogger(__name__)
@@ -112,9 +112,14 @@ class ModeAConfig:
     rcond: Optional[float] = None
     #: |beta_j| <= coef_bound for j >= 1 (App. B.2: weights in [-1, 1]); null: unbounded
     coef_bound: Optional[float] = None
+    #: null: the bound as it is (App. B.2); "max_abs" / "range": the bound on the weights of the
+    #: features normalised by their max |value| / range on the training states (beyond the
+    #: thesis, see :func:`esrl.fitters.mse.coef_bounds`)
+    coef_norm: Optional[str] = None
 
     def __post_init__(self) -> None:
         check_coef_bound(self.coef_bound)
+        check_coef_norm(self.coef_norm, self.coef_bound)
         _check_zero_reward(self.zero_reward)
         if self.rcond is not None and not self.rcond >= 0:
             raise ConfigError(f"rcond = {self.rcond} is invalid: must be >= 0 or null")
@@ -160,6 +165,11 @@ class ModeABCConfig:
     #: beta_1..beta_q lie within [-1, 1]", the thesis' guard against over-fitting; the bias is
     #: free); null: unbounded
     coef_bound: Optional[float] = None
+    #: null: the bound as it is (App. B.2); "max_abs" / "range": the bound on the weights of the
+    #: features normalised by their max |value| / range on the training states, |beta_j| <=
+    #: coef_bound / n_j (beyond the thesis, see :func:`esrl.fitters.mse.coef_bounds`). A bound
+    #: depends on its own feature only, so a changed feature still changes one dual row
+    coef_norm: Optional[str] = None
     #: condition B as hard constraints ("hard", the thesis: an infeasible candidate gets fitness
     #: inf) or as an exact penalty ("penalty": violations t_k of V(x_k) - V(x_des) <= omega cost
     #: w_b t_k; for w_b above the constraint multipliers the optimum is the hard one whenever that
@@ -200,6 +210,7 @@ class ModeABCConfig:
         if self.warm_max_changed < 0:
             raise ConfigError(f"warm_max_changed = {self.warm_max_changed} is invalid: must be >= 0")
         check_coef_bound(self.coef_bound)
+        check_coef_norm(self.coef_norm, self.coef_bound)
 
 
 class _BellmanFitter(Fitter):
@@ -265,7 +276,8 @@ class ModeAFitter(_BellmanFitter):
             return failure(self.who, q, bad)
         A = self.L[:, None] * bellman_design(Fc, Fn, self.gamma)
         try:
-            beta, rank = bounded_lstsq(A, self.T_hat, self.config.rcond, self.config.coef_bound)
+            bound = coef_bounds(self.config.coef_bound, self.config.coef_norm, Fc)
+            beta, rank = bounded_lstsq(A, self.T_hat, self.config.rcond, bound)
         except np.linalg.LinAlgError as e:
             return failure(self.who, q, f"least squares failed: {e}")
         mse = float(np.mean((A @ beta - self.T_hat) ** 2))
@@ -307,7 +319,8 @@ class ModeABFitter(_BellmanFitter):
             if cfg.coef_bound is not None:
                 eye = np.eye(q)
                 Gall = np.vstack([Gb, eye, -eye])
-                upper = np.r_[upper, np.full(2 * q, cfg.coef_bound)]
+                bq = np.broadcast_to(coef_bounds(cfg.coef_bound, cfg.coef_norm, Fc), (q,))
+                upper = np.r_[upper, bq, bq]
             if len(Gall) and np.any(Gall @ b > upper):
                 b = self._qp(Ae, t, Gall, upper, info)
                 if b is None:
@@ -426,12 +439,12 @@ class ModeABCFitter(_BellmanFitter):
             A[1:, off + q:off + 2 * q] = -np.eye(q)
         return A
 
-    def _costs(self, q: int, scale: np.ndarray):
-        """Column costs and bounds of a q-feature dual. The bound columns cost coef_bound * scale_j:
-        the LP works on scaled coefficients beta_j * scale_j, whose bound is coef_bound * scale_j."""
+    def _costs(self, q: int, scale: np.ndarray, bound):
+        """Column costs and bounds of a q-feature dual. The bound columns cost bound_j * scale_j:
+        the LP works on scaled coefficients beta_j * scale_j, whose bound is bound_j * scale_j."""
         if not self.bounded:
             return self.cost, self.col_lo, self.col_hi
-        b = self.config.coef_bound * scale[1:]
+        b = bound * scale[1:]
         return (np.concatenate([self.cost, b, b]), np.concatenate([self.col_lo, np.zeros(2 * q)]),
                 np.concatenate([self.col_hi, np.full(2 * q, np.inf)]))
 
@@ -455,12 +468,14 @@ class ModeABCFitter(_BellmanFitter):
         scale = np.where(scale > 0, scale, 1.0)
         scale[0] = 1.0  # the bias row is left as it is (its goal entry is the constant 1)
         Oh_s, Fg_s, Gb_s = Oh / scale, Fg / scale[1:], Gb / scale[1:]
+        bound = (np.broadcast_to(coef_bounds(cfg.coef_bound, cfg.coef_norm, Fc), (q,))
+                 if self.bounded else None)
         lp, cache = self.models.get(q)
         cols = cache.changed_columns(feats) if cfg.warm_start else None
         stale, accepted_basis = self._stale.pop(q, (set(), None))
         undo = (q, cache.prev, accepted_basis if stale else lp.basis_snapshot())
         if cols is None or len(cols) > cfg.warm_max_changed:
-            lp.build(self._matrix(Oh_s, Fg_s, Gb_s), *self._costs(q, scale))
+            lp.build(self._matrix(Oh_s, Fg_s, Gb_s), *self._costs(q, scale, bound))
             self.n_cold += 1
         else:
             rows = sorted(set(int(c) for c in cols) | stale)
@@ -468,7 +483,7 @@ class ModeABCFitter(_BellmanFitter):
                 lp.replace_row(j + 1, self._row(Oh_s[:, j + 1], Fg_s[0, j], Gb_s[:, j], j + 1, q))
             if self.bounded and rows:  # a feature's scale moves the cost of its bound columns
                 bc = np.array([self._bound_col(j + 1, q) for j in rows])
-                bv = cfg.coef_bound * scale[np.array(rows) + 1]
+                bv = bound[np.array(rows)] * scale[np.array(rows) + 1]
                 lp.set_costs(np.concatenate([bc, bc + q]), np.concatenate([bv, bv]))
             if stale:  # the rows are the accepted model's again (plus this candidate's changes)
                 lp.restore_basis(accepted_basis)

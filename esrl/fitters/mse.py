@@ -110,17 +110,21 @@ def lstsq(A: np.ndarray, y: np.ndarray, rcond: float | None) -> tuple[np.ndarray
     return beta, int(rank)
 
 
-def bounded_lstsq(A: np.ndarray, y: np.ndarray, rcond: float | None, bound: float | None
+def bounded_lstsq(A: np.ndarray, y: np.ndarray, rcond: float | None, bound
                   ) -> tuple[np.ndarray, int]:
     """Least squares with |beta_j| <= bound for j >= 1 (the bias beta_0 is free; App. B.2), by
-    scipy's bounded-variable least squares when the unbounded solution breaks the bound."""
+    scipy's bounded-variable least squares when the unbounded solution breaks the bound.
+    ``bound``: None (unbounded), a number, or one bound per feature (see :func:`coef_bounds`)."""
     beta, rank = lstsq(A, y, rcond)
-    if bound is None or A.shape[1] < 2 or float(np.max(np.abs(beta[1:]))) <= bound:
+    if bound is None or A.shape[1] < 2:
+        return beta, rank
+    b = np.broadcast_to(np.asarray(bound, dtype=np.float64), (A.shape[1] - 1,))
+    if np.all(np.abs(beta[1:]) <= b):
         return beta, rank
     from scipy.optimize import lsq_linear
 
-    lo = np.r_[-np.inf, np.full(A.shape[1] - 1, -bound)]
-    hi = np.r_[np.inf, np.full(A.shape[1] - 1, bound)]
+    lo = np.r_[-np.inf, -b]
+    hi = np.r_[np.inf, b]
     res = lsq_linear(A, y, bounds=(lo, hi), method="bvls")
     if not res.success:
         raise np.linalg.LinAlgError(f"bounded least squares failed: {res.message}")
@@ -130,6 +134,39 @@ def bounded_lstsq(A: np.ndarray, y: np.ndarray, rcond: float | None, bound: floa
 def check_coef_bound(v) -> None:
     if v is not None and not v > 0:
         raise ConfigError(f"coef_bound = {v} is invalid: must be > 0 or null (unbounded)")
+
+
+#: ``coef_norm`` values: how a feature's size enters the coefficient bound (see coef_bounds)
+COEF_NORMS = ("max_abs", "range")
+
+
+def check_coef_norm(norm, bound) -> None:
+    if norm is not None and norm not in COEF_NORMS:
+        raise ConfigError(f"coef_norm = {norm!r} is invalid; valid: {', '.join(COEF_NORMS)} or null")
+    if norm is not None and bound is None:
+        raise ConfigError(f"coef_norm = {norm!r} needs a coef_bound: it scales the bound per feature")
+
+
+def coef_bounds(bound: float | None, norm: str | None, Fc: np.ndarray):
+    """The bound on each |beta_j| (j >= 1), for features Fc (N, q) on the training states.
+
+    ``norm = None``: ``bound`` itself (App. B.2, one bound for every weight). Otherwise the bound
+    holds for the weights of the normalised features p_j / n_j, i.e. |beta_j| <= bound / n_j,
+    with n_j = max_i |p_j(x_i)| (``"max_abs"``) or max_i p_j - min_i p_j (``"range"``; the free
+    bias absorbs any offset); a feature with n_j = 0 keeps ``bound``. Beyond the thesis. Why:
+    with one bound for all weights a feature's possible share of V is proportional to its own
+    magnitude, so a V that spans tens of units forces the search towards large-valued features
+    (huge head constants, step functions); measured with fixed polynomial bases, the same
+    ModeABC fit gives 95 % success on features scaled to about 100 and 8 % unscaled. The model
+    stays exact in the original units: only the bound depends on n_j, never the features."""
+    if bound is None or norm is None:
+        return bound
+    Fc = np.asarray(Fc, dtype=np.float64)
+    if Fc.shape[0] == 0:
+        return np.full(Fc.shape[1], float(bound))
+    n = np.max(np.abs(Fc), axis=0) if norm == "max_abs" else np.ptp(Fc, axis=0)
+    with np.errstate(divide="ignore"):
+        return np.where(n > 0, bound / np.where(n > 0, n, 1.0), float(bound))
 
 
 def _soft(z: float, t: float) -> float:
@@ -185,9 +222,14 @@ class MSEConfig:
     #: |beta_j| <= coef_bound for j >= 1 (App. B.2: weights in [-1, 1]); null: unbounded.
     #: Plain least squares only (not with the LASSO options)
     coef_bound: Optional[float] = None
+    #: null: the bound as it is (App. B.2); "max_abs" / "range": the bound on the weights of the
+    #: features normalised by their max |value| / range on the training states (beyond the
+    #: thesis, see :func:`coef_bounds`)
+    coef_norm: Optional[str] = None
 
     def __post_init__(self) -> None:
         check_coef_bound(self.coef_bound)
+        check_coef_norm(self.coef_norm, self.coef_bound)
         if self.coef_bound is not None and (self.lasso_alpha > 0 or self.max_features > 0):
             raise ConfigError(f"coef_bound = {self.coef_bound} with lasso_alpha = {self.lasso_alpha} / max_features "
                               f"= {self.max_features} is not supported: the bound applies to plain least squares")
@@ -249,11 +291,17 @@ class MSEFitter(Fitter):
         A, bad, q = self.design(features)
         if bad:
             return failure(self.who, q, bad)
-        return self.solve(A, self.y, q)
+        bound = coef_bounds(self.config.coef_bound, self.config.coef_norm,
+                            take(features, "current", self.N, self.who))
+        return self.solve(A, self.y, q, bound=bound)
 
     # least squares / LASSO on rows (A, y)
-    def solve(self, A: np.ndarray, y: np.ndarray, q: int, info: dict | None = None) -> FitResult:
+    def solve(self, A: np.ndarray, y: np.ndarray, q: int, info: dict | None = None, bound="config"
+              ) -> FitResult:
+        """``bound``: the coefficient bound(s) (default: the config's ``coef_bound``)."""
         cfg = self.config
+        if isinstance(bound, str):
+            bound = cfg.coef_bound
         info = dict(info or {})
         try:
             if cfg.max_features > 0 and cfg.max_features < q:
@@ -261,7 +309,7 @@ class MSEFitter(Fitter):
             elif cfg.lasso_alpha > 0:
                 beta, extra = self._lasso(A, y, cfg.lasso_alpha)
             else:
-                beta, rank = bounded_lstsq(A, y, cfg.rcond, cfg.coef_bound)
+                beta, rank = bounded_lstsq(A, y, cfg.rcond, bound)
                 extra = {"rank": rank}
         except np.linalg.LinAlgError as e:  # SVD did not converge
             return failure(self.who, q, f"least squares failed: {e}")

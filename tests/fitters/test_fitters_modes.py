@@ -175,7 +175,7 @@ def test_modeab_support_current_drops_goal_sample_and_handles_rank_deficiency(qp
 
 def linprog_417(f, F, coef_bound=None):
     """Cold scipy linprog of the primal (4.17) for a bound modeabc fitter (|beta_j| <= coef_bound
-    for j >= 1 when given)."""
+    for j >= 1 when given; a number or one bound per feature)."""
     cfg = f.config
     Fc, Fn, Fg = F["current"], F["next"], F["goal"]
     Fs = (F["current"] if cfg.support == "current" else F["support"])[f.support_rows]
@@ -188,8 +188,8 @@ def linprog_417(f, F, coef_bound=None):
                           sparse.hstack([sparse.csr_matrix(np.r_[1.0, Fg[0]][None]), sparse.csr_matrix((1, 3 * N))])])
     A_ub = sparse.hstack([sparse.csr_matrix(np.c_[np.zeros(k), Fs - Fg]), sparse.csr_matrix((k, 3 * N))])
     c = np.r_[np.zeros(q1), -cfg.w3 * np.ones(N), -cfg.w2 * np.ones(N), cfg.w1 * np.ones(N)]
-    b = (None, None) if coef_bound is None else (-coef_bound, coef_bound)
-    bounds = [(None, None)] + [b] * (q1 - 1) + [(None, 0)] * N + [(min(t, 0.0), 0) for t in T] + [(0, None)] * N
+    cb = np.broadcast_to(np.inf if coef_bound is None else np.asarray(coef_bound, dtype=float), (q1 - 1,))
+    bounds = [(None, None)] + [(-v, v) if np.isfinite(v) else (None, None) for v in cb] + [(None, 0)] * N + [(min(t, 0.0), 0) for t in T] + [(0, None)] * N
     return linprog(c, A_ub=A_ub, b_ub=np.full(k, cfg.omega), A_eq=A_eq, b_eq=np.r_[T, 0.0], bounds=bounds,
                    method="highs")
 
@@ -321,6 +321,80 @@ def test_modeabc_coef_bound_matches_bounded_linprog_cold_and_warm(bound):
         for n in F:
             F[n][:, j] = mult[j] * col(params[j], data.point_sets[n])
     assert f.n_warm == 4 and f.n_cold == 1
+
+
+def test_coef_bounds_hand_derived_and_mse():
+    """coef_norm: |beta_j| <= bound / n_j. Feature p = 10 x on x = 1, 2, 3 (values 10, 20, 30):
+    n = 30 (max_abs) or 20 (range). Target y = 5 p (beta_1 = 5 unbounded), coef_bound 1: the
+    bound binds, beta_1 = 1/n and the bias is the mean residual mean((5 - 1/n) p) = 20 (5 - 1/n):
+    max_abs 20 * 149/30 = 99.333..., range 20 * 4.95 = 99; unnormalised beta_1 = 1, bias 80."""
+    from esrl.fitters.mse import coef_bounds
+    Fc = np.array([[10.0, 0.0, -4.0], [20.0, 0.0, 2.0], [30.0, 0.0, 1.0]])
+    np.testing.assert_allclose(coef_bounds(2.0, "max_abs", Fc), [2 / 30, 2.0, 2 / 4])
+    np.testing.assert_allclose(coef_bounds(2.0, "range", Fc), [2 / 20, 2.0, 2 / 6])
+    assert coef_bounds(2.0, None, Fc) == 2.0 and coef_bounds(None, None, Fc) is None
+    x = np.array([[1.0], [2.0], [3.0]])
+    data = FitData({"current": x}, {"target": 50.0 * x[:, 0]}, gamma=0.9)
+    for norm, beta in ((None, [80.0, 1.0]), ("max_abs", [20 * 149 / 30, 1 / 30]), ("range", [99.0, 0.05])):
+        m = make("mse", coef_bound=1.0, coef_norm=norm)
+        m.bind(data)
+        r = m.fit({"current": 10.0 * x})
+        np.testing.assert_allclose(r.coef, beta, rtol=1e-9)
+    for bad, match in ((dict(coef_bound=1.0, coef_norm="max"), "coef_norm = 'max' is invalid"),
+                       (dict(coef_norm="range"), "needs a coef_bound")):
+        for name in ("mse", "modea", "modeab", "modeabc"):
+            with pytest.raises(Exception, match=match):
+                make(name, **bad)
+
+
+@pytest.mark.parametrize("norm", ["max_abs", "range"])
+def test_modea_modeab_coef_norm_equal_bound_fit_of_normalised_features(norm):
+    """A bound on the weights of p_j / n_j: fitting the normalised features with the plain bound
+    and dividing their weights by n_j must give the same model."""
+    data, feats, *_ = random_problem(5, N=40, q=4, K=20)
+    mult = np.array([1.0, 40.0, 0.02, 3.0])
+    F = {n: v * mult for n, v in feats(["current", "next", "goal", "support"]).items()}
+    Fc = F["current"]
+    nj = np.abs(Fc).max(axis=0) if norm == "max_abs" else Fc.max(axis=0) - Fc.min(axis=0)
+    for name, kw in (("modea", {}), ("modeab", dict(omega=-0.01, support="support"))):
+        f = make(name, coef_bound=2.0, coef_norm=norm, **kw)
+        f.bind(data)
+        r = f.fit(F)
+        g = make(name, coef_bound=2.0, **kw)
+        g.bind(data)
+        rn = g.fit({n: v / nj for n, v in F.items()})
+        assert r.feasible and rn.feasible
+        assert np.max(np.abs(rn.coef[1:])) == pytest.approx(2.0, rel=1e-6)  # binds
+        np.testing.assert_allclose(r.coef, np.r_[rn.coef[0], rn.coef[1:] / nj], rtol=1e-5, atol=1e-8)
+        assert r.fitness == pytest.approx(rn.fitness, rel=1e-7)
+
+
+@pytest.mark.parametrize("norm", ["max_abs", "range"])
+def test_modeabc_coef_norm_matches_per_feature_linprog_cold_and_warm(norm):
+    """coef_norm inside the LP: |beta_j| <= b / n_j with n_j from the feature's values on the
+    training states, checked against linprog with those per-feature bounds, cold and after warm
+    one-column changes (which move only that feature's bound)."""
+    data, feats, params, col, rng = random_problem(8, N=60, q=6, K=30)
+    mult = np.array([1.0, 30.0, 0.01, 5.0, 1.0, 0.2])
+    F = {n: v * mult for n, v in feats(["current", "next", "goal", "support"]).items()}
+    f = make("modeabc", support="support", coef_bound=0.3, coef_norm=norm)
+    f.bind(data)
+    bound_hit = False
+    for step in range(5):
+        Fc = F["current"]
+        nj = np.abs(Fc).max(axis=0) if norm == "max_abs" else Fc.max(axis=0) - Fc.min(axis=0)
+        r = f.fit(F)
+        ref = linprog_417(f, F, coef_bound=0.3 / nj)
+        assert ref.status == 0
+        assert r.feasible and r.info["warm"] == (step > 0)
+        assert r.fitness == pytest.approx(ref.fun / 60, rel=1e-7, abs=1e-10)
+        assert np.all(np.abs(r.coef[1:]) * nj <= 0.3 * (1 + 1e-9))
+        bound_hit |= bool(np.any(np.abs(r.coef[1:]) * nj >= 0.3 * (1 - 1e-6)))
+        j = int(rng.integers(1, 6))
+        params[j] = (rng.normal(size=2), rng.normal())
+        for n in F:
+            F[n][:, j] = mult[j] * col(params[j], data.point_sets[n])
+    assert bound_hit and f.n_warm == 4 and f.n_cold == 1
 
 
 def test_infeasible_condition_b_gives_inf_then_recovers():

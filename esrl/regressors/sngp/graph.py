@@ -167,6 +167,51 @@ def make_dict(n_vars: int, nodes, outputs, coef, fitness: float, variable_names=
             "variable_names": list(variable_names) if variable_names is not None else None}
 
 
+def scaled_inputs(X: np.ndarray, center: np.ndarray, inv_scale: np.ndarray) -> np.ndarray:
+    """(X - center) * inv_scale per column: exactly what :func:`unscale_inputs` makes a model
+    compute for each variable (same operations, same rounding)."""
+    return (np.asarray(X, dtype=np.float64) - center) * inv_scale
+
+
+def unscale_inputs(d: dict[str, Any], center: Sequence[float], inv_scale: Sequence[float]) -> dict[str, Any]:
+    """A model dict evolved on scaled variables z_i = (x_i - center_i) * inv_scale_i, rewritten
+    in the original variables: every ``("var", i)`` node becomes ``mul(sub(x_i, center_i),
+    inv_scale_i)`` (``sub`` omitted when center_i = 0, ``mul`` when inv_scale_i = 1), so the model
+    computes the same values as the population did on the scaled data. Coefficients unchanged."""
+    nodes, new_id, out = d["nodes"], {}, []
+    consts: dict[float, int] = {}
+
+    def const(v):
+        v = float(v)
+        if v not in consts:
+            consts[v] = len(out)
+            out.append(["const", v])
+        return consts[v]
+
+    for k, nd in enumerate(nodes):
+        if nd[0] == "var":
+            i = int(nd[1])
+            out.append(["var", i])
+            z = len(out) - 1
+            if float(center[i]) != 0.0:
+                c = const(center[i])
+                out.append(["sub", [z, c]])
+                z = len(out) - 1
+            if float(inv_scale[i]) != 1.0:
+                c = const(inv_scale[i])
+                out.append(["mul", [z, c]])
+                z = len(out) - 1
+            new_id[k] = z
+        elif nd[0] == "const":
+            new_id[k] = const(nd[1])
+        else:
+            out.append([nd[0], [new_id[c] for c in nd[1]]])
+            new_id[k] = len(out) - 1
+    outputs = [new_id[k] for k in d["outputs"]]
+    return make_dict(d["n_vars"], out, outputs, d["coef"], d.get("fitness", float("nan")),
+                     d.get("variable_names"))
+
+
 def strip_constant_factors(d: dict[str, Any]) -> dict[str, Any]:
     """Features with their constant root factors/offsets removed (coefficients not refitted).
 

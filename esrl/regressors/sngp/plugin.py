@@ -39,13 +39,15 @@ from esrl.registry import ConfigError, register
 from esrl.regressors.base import RegressionResult, Regressor
 from esrl.regressors.sngp.blas import single_blas_thread
 from esrl.regressors.sngp.evolve import JITTER, Engine, Settings
-from esrl.regressors.sngp.graph import build_model, complexity, model_dict
+from esrl.regressors.sngp.graph import build_model, complexity, model_dict, scaled_inputs, unscale_inputs
 from esrl.regressors.sngp.population import Population
 from esrl.regressors.sngp.schedule import Context, run_schedule, thread_rng
 
 log = logging.getLogger("esrl.regressors.sngp")
 
 VERSIONS = ("v1", "v2", "v3")
+#: ``input_scale`` values (see SNGPConfig.input_scale)
+INPUT_SCALES = ("extent",)
 #: chapter 5 (Tables 5.2/5.4) elementary functions of the tail partition
 CH5_TAIL = ["add", "sub", "mul", "square", "cube", "quart", "logistic3", "bent_general"]
 #: the head partition: arithmetic with protected division, plus the tail set
@@ -80,6 +82,14 @@ class SNGPConfig:
     #: range between a state and its copy is skipped like one breaking a B.2 limit; null: off
     smooth_jitter: float | None = None
     smooth_tol: float = 0.25
+    #: null: SNGP's variables are the raw states (the thesis). "extent" (beyond the thesis): each
+    #: variable is mapped affinely onto [-1, 1] by the min/max of the training states before the
+    #: evolution, z = (x - mid) / half-extent, and the final model is rewritten in the raw
+    #: variables (exact, see graph.unscale_inputs). Why: with raw pendulum states (|omega| <= 30)
+    #: powers such as omega^3 break the B.2 range limit 1e3 and products of variables of very
+    #: different sizes dominate; fixed polynomial bases in the scaled variables were the one
+    #: setting that reached the thesis' success rates with ModeABC (docs/session5/sngp_modeabc.md)
+    input_scale: str | None = None
     value_limit: float | None = 1e8
     range_min: float | None = 1e-5
     range_max: float | None = 1e3
@@ -141,6 +151,9 @@ class SNGPConfig:
         if not (0 < self.smooth_tol < math.inf):
             raise ConfigError(f"smooth_tol = {self.smooth_tol} is invalid: must be > 0 (a fraction of a "
                               f"feature's range)")
+        if self.input_scale is not None and self.input_scale not in INPUT_SCALES:
+            raise ConfigError(f"input_scale = {self.input_scale!r} is invalid; valid: {', '.join(INPUT_SCALES)} "
+                              f"or null")
         if self.smooth_jitter is not None and self.version == "v1":
             raise ConfigError("smooth_jitter is a v2/v3 feature test; version v1 has no feature rule")
         if self.independence_tol is not None and not 0 <= self.independence_tol < 1:
@@ -219,6 +232,21 @@ def jitter_points(X: np.ndarray, fraction: float, seed: int) -> np.ndarray:
     return X + rng.uniform(-1.0, 1.0, size=X.shape) * (fraction * ext)
 
 
+def input_scaling(Xc: np.ndarray, warm_start: Any = None) -> tuple[np.ndarray, np.ndarray]:
+    """(center, inv_scale) of ``input_scale = "extent"``: z = (x - center) * inv_scale maps the
+    training states' min..max onto -1..1 per variable (a constant variable: center 0, scale 1).
+    A warm start that was evolved on scaled variables keeps its own scaling (its nodes mean
+    functions of those z)."""
+    if isinstance(warm_start, dict) and "input_center" in warm_start:
+        return (np.asarray(warm_start["input_center"], dtype=np.float64),
+                np.asarray(warm_start["input_inv_scale"], dtype=np.float64))
+    lo, hi = Xc.min(axis=0), Xc.max(axis=0)
+    half = (hi - lo) / 2.0
+    ok = half > 0
+    center = np.where(ok, (hi + lo) / 2.0, 0.0)
+    return center, np.where(ok, 1.0 / np.where(ok, half, 1.0), 1.0)
+
+
 def prune_model(eng: Engine, tol: float) -> tuple[list[int], np.ndarray | None, float]:
     """Greedy backward elimination of features (see the module docstring)."""
     feats, coef, f_best = list(eng.features), eng.coef, eng.fitness
@@ -267,6 +295,10 @@ class SNGPRegressor(Regressor):
         t0 = time.time()
         fitter.bind(data)
         X, slices = stack_point_sets(data, fitter)
+        center = inv_scale = None
+        if cfg.input_scale is not None:
+            center, inv_scale = input_scaling(X[slices.get("current", next(iter(slices.values())))], warm_start)
+            X = scaled_inputs(X, center, inv_scale)
         if cfg.smooth_jitter is not None:  # (v2/v3 only: the config refuses it with v1)
             cur = slices.get("current", next(iter(slices.values())))
             J = jitter_points(X[cur], cfg.smooth_jitter, seed)
@@ -303,6 +335,14 @@ class SNGPRegressor(Regressor):
                 coef[0] = 0.0
         d = model_dict(pop, feats, coef, fit, ctx.variable_names)
         archive.add(d["complexity"], fit, d)
+        state = best.state
+        if center is not None:  # back to the raw variables (the archive keeps its complexities)
+            d = unscale_inputs(d, center, inv_scale)
+            for e in archive.entries:
+                if isinstance(e.get("model"), dict) and "nodes" in e["model"]:
+                    e["model"] = unscale_inputs(e["model"], center, inv_scale)
+            state = dict(state, input_center=[float(c) for c in center],
+                         input_inv_scale=[float(v) for v in inv_scale])
         info.update({"version": cfg.version, "features": len(d["outputs"]), "model": d,
                      "complexity": d["complexity"], "fitness": fit,
                      "population_size": pop.L, "n_head": pop.n_head, "n_tail": pop.n_tail})
@@ -310,7 +350,7 @@ class SNGPRegressor(Regressor):
         log.info("sngp done: fitness %.6g, %d features, complexity %d, %d generations in %.1f s",
                  fit, len(d["outputs"]), d["complexity"], info["generations"], info["runtime_s"])
         return RegressionResult(model=build_model(d), fitness=float(fit), pareto=archive.entries,
-                                info=info, state=best.state)
+                                info=info, state=state)
 
 
 _LAYOUT_KEYS = ("n_vars", "constants", "n_head", "n_tail", "head_functions", "tail_functions", "max_depth")
