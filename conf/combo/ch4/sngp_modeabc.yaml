@@ -21,8 +21,18 @@ regressor:
   #   regressor.generations=3000 regressor.smooth_jitter=0.0167
   smooth_jitter: null
   smooth_tol: 0.25
+  # Beyond the thesis (issue 3, docs/session5/sngp_modeabc.md): SNGP evolves on the states mapped
+  # onto [-1, 1] (the model is rewritten exactly in the raw states), and the B.2 weight bound is
+  # 100 instead of 1 (below), so that features of size ~1 can build a V that spans ~70. Measured
+  # with ModeABC on Table 4.2's data, seeds 0-9, 500 generations: S_m 24.3 % with the thesis'
+  # raw states and |beta| <= 1; see the doc for this setting's numbers and the ablations. Use
+  #   regressor.input_scale=null fitter.coef_bound=1.0
+  # for the thesis' settings.
+  input_scale: extent
 fitter:
-  coef_bound: 1.0  # App. B.2: the weights beta_1..beta_q lie within [-1, 1]
+  # App. B.2 bounds the weights beta_1..beta_q to [-1, 1] (for raw states); 100 with the scaled
+  # states above (beyond the thesis)
+  coef_bound: 100.0
   omega: -0.001  # Table 4.1
 sr_data:
   states: grid
