@@ -118,7 +118,8 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
     log.info("learning V with learner=%s on env=%s", p.learner.plugin_name, p.env.plugin_name)
     t0 = time.perf_counter()
     learner_seed = seed if cfg.get("learner_seed") is None else int(cfg.learner_seed)
-    learn_cache = _stage_cache_path(cfg, "learn", {k: _plain(cfg[k]) for k in ("env", "learner")},
+    learner_key = {k: v for k, v in _plain(cfg.learner).items() if k not in p.learner.cache_key_excludes}
+    learn_cache = _stage_cache_path(cfg, "learn", {"env": _plain(cfg.env), "learner": learner_key},
                                     learner_seed=learner_seed)
     learned = _load_cached_dataset(learn_cache, p.learner) if learn_cache else None
     if learned is not None:
@@ -314,6 +315,8 @@ def _load_cached_dataset(path: Path, learner: Any):
     if not index.exists() or not hasattr(learner, "dataset"):
         return None
     ds = TrajectoryDataset.load(path / "dataset.npz")
+    if "gamma" in learner.cache_key_excludes:
+        ds.gamma = float(learner.config.gamma)  # the gamma of this run, not of the one that sampled
     learner.dataset = ds  # what learn() leaves behind for fit_data()
     info = dict(read_json(index).get("info", {}))
     info.update({"dataset": ds, "cached": True})

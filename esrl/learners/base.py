@@ -15,5 +15,9 @@ class LearnResult:
 
 
 class Learner:
+    #: config keys the learned result does not depend on: left out of the pipeline's stage-cache
+    #: key, so that changing them reuses a cached result (the learner applies them on load)
+    cache_key_excludes: tuple = ()
+
     def learn(self, env, seed: int) -> LearnResult:
         raise NotImplementedError

@@ -81,6 +81,9 @@ class TrajOptLearner(Learner):
     """Optimal-trajectory sampling; the data set is ``info["dataset"]``."""
 
     model_capabilities: tuple = ()
+    #: the optimiser minimises the undiscounted cost (5.2): gamma only goes with the data set to the
+    #: fit, so a cached data set serves every gamma (the drone's takes half an hour to sample)
+    cache_key_excludes = ("gamma",)
 
     def __init__(self, config: TrajOptLearnerConfig):
         self.config = config

@@ -194,6 +194,13 @@ def test_stage_cache_shares_the_data_set_and_the_reference_between_models(esrl_c
     rb = np.array(mb["per_trajectory"]["return"]) * np.array(mb["per_trajectory"]["optimality_percent"]) / 100
     np.testing.assert_allclose(ra, rb, rtol=1e-9)
     assert mb["timings"]["learn_s"] < ma["timings"]["learn_s"]
+    # the samples do not depend on gamma: another gamma reuses them, and its fit uses its own gamma
+    c = esrl_cli(*esrl_small, "seed=1", "learner.gamma=0.9", "hydra.run.dir=" + str(tmp_path / "c"))
+    assert c.returncode == 0, c.stderr
+    assert "reusing the cached data set" in (tmp_path / "c" / "esrl.log").read_text()
+    zc = np.load(tmp_path / "c" / "dataset.npz")
+    np.testing.assert_array_equal(za["states"], zc["states"])
+    assert float(za["gamma"]) == 0.95 and float(zc["gamma"]) == 0.9
 
 
 def test_ctrl_c_during_regression_keeps_the_data_and_the_best_model(esrl_cli):
