@@ -13,6 +13,10 @@ sum_r -s_r = sum_r max(0, d_r beta - epsilon) (raw sum, 0 = every pair separated
 The LP is always feasible (beta = 0), so ``feasible`` is True for every finite candidate;
 ``info["separable"]`` tells whether the measure is 0.
 
+Final refits (SNGP runs them inside :func:`esrl.fitters.lp.robust_solves`): a failed HiGHS solve
+of the dual is retried on the primal (3.27) with a fresh solver (:meth:`GProxyFitter.fallback`),
+see there for why. During the evolution a failed solve still just rejects the candidate.
+
 Pairs whose two next states coincide exactly (e.g. saturated actions) are dropped: their row is
 identically zero for every candidate and would add the constant |epsilon|.
 
@@ -32,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from esrl.fitters.base import FitData, Fitter, FitResult
+from esrl.fitters import lp as lpmod
 from esrl.fitters.lp import MAX_ABS_COEFF, Status, WarmModels, status_text
 from esrl.fitters.mse import bad_values, failure, take
 from esrl.registry import ConfigError, register
@@ -116,7 +121,9 @@ class GProxyFitter(Fitter):
         Ds = D / scale
         lp, cache = self.models.get(q)
         cols = cache.changed_columns(feats) if cfg.warm_start else None
-        if cols is None or len(cols) > cfg.warm_max_changed:
+        # a final refit (robust mode) always starts cold from a fresh load of the rows: it must not
+        # depend on the solver state the evolution's last (possibly rejected) candidate left behind
+        if cols is None or len(cols) > cfg.warm_max_changed or lpmod._robust.active:
             lp.build(Ds.T, self.cost, self.lo, self.hi)
             self.n_cold += 1
         else:
@@ -126,14 +133,74 @@ class GProxyFitter(Fitter):
         cache.store(feats)
         sol = lp.solve()
         info = {"iterations": sol.iterations, "warm": sol.warm, "n_pairs": R}
-        if sol.status != Status.kOptimal:
+        if sol.status == Status.kOptimal:
+            beta = sol.row_dual / scale
+            measure = max(0.0, -sol.objective)  # dual optimum = primal optimum sum(-s)
+        elif lpmod._robust.active:
+            beta, measure, why = self.fallback(Ds)
+            info.update({"fallback": why, "status": status_text(sol.status)})
+            log.info("%s: the dual LP solve of a final refit ended with HiGHS status %s (q = %d, %d pairs); "
+                     "fallback: %s, measure %s", self.who, status_text(sol.status), q, R, why, measure)
+            if beta is None:
+                return failure(self.who, q, f"LP solve failed: HiGHS status {status_text(sol.status)}; "
+                                            f"fallback: {why}", **info)
+            beta = beta / scale
+        else:
             return failure(self.who, q, f"LP solve failed: HiGHS status {status_text(sol.status)}", **info)
-        beta = sol.row_dual / scale
         viol = np.maximum(0.0, D @ beta - cfg.epsilon)
-        measure = max(0.0, -sol.objective)  # dual optimum = primal optimum sum(-s)
         info.update({"measure_primal": float(viol.sum()), "separable": measure == 0.0,
                      "n_violated": int(np.sum(viol > 1e-9))})
         return FitResult(coef=np.concatenate([[0.0], beta]), fitness=measure, info=info)
+
+    #: a feature column of the scaled D is numerically dependent on the columns before it when its
+    #: pivoted-QR diagonal is below this fraction of the largest one
+    DEPENDENT_TOL = 1e-9
+
+    def fallback(self, Ds: np.ndarray) -> tuple[np.ndarray | None, float, str]:
+        """(3.27) on the column-scaled rows ``Ds`` (R, q) for a final refit whose dual solve failed.
+
+        Why: on Table 3.5 magman (28-29 features, 3528 pairs) SNGP's final refit of the best
+        population failed in 2 of 20 runs (seed 3 of the 45 s runs, seed 2 of the 500-generation
+        runs) and the evolved model was lost (intercept only, I = 12 %). That refit re-used the LP
+        the evolution's last candidate left behind; robust mode now reloads the rows (see ``fit``),
+        which alone fixed seed 2 (refit 0.181874, evolved 0.181894). This fallback is the second
+        line of defence, for a cold dual simplex that fails on a freshly loaded LP.
+
+        Tried in order, each with a fresh HiGHS (scipy ``linprog``, presolve on): the primal (3.27)
+        with all features; then the primal on the features whose columns of Ds are independent by
+        pivoted QR (the others keep beta = 0). Both give a measure >= the LP optimum; the first is
+        that optimum. Returns (scaled beta or None, measure, description).
+        """
+        from scipy.linalg import qr
+        from scipy.optimize import linprog
+
+        R, q = Ds.shape
+        eps = self.config.epsilon
+
+        def primal(cols):
+            k = len(cols)
+            # variables [beta_cols (k, free), s (R, <= 0)]:  Ds beta + s <= eps,  min -sum s
+            A = np.concatenate([Ds[:, cols], np.eye(R)], axis=1)
+            res = linprog(np.r_[np.zeros(k), -np.ones(R)], A_ub=A, b_ub=np.full(R, eps),
+                          bounds=[(None, None)] * k + [(None, 0.0)] * R, method="highs")
+            if res.status != 0 or res.x is None or not np.all(np.isfinite(res.x[:k])):
+                return None, res.message
+            b = np.zeros(q)
+            b[cols] = res.x[:k]
+            # the measure of the returned beta, computed from it (not the solver's objective)
+            return b, float(np.maximum(0.0, Ds @ b - eps).sum())
+
+        b, m = primal(np.arange(q))
+        if b is not None:
+            return b, m, "primal"
+        first = m
+        _, Rq, piv = qr(Ds, mode="economic", pivoting=True)
+        d = np.abs(np.diag(Rq))
+        keep = np.sort(piv[: int(np.sum(d > self.DEPENDENT_TOL * d[0]))]) if d.size and d[0] > 0 else piv[:0]
+        b, m = primal(keep)
+        if b is not None:
+            return b, m, f"primal on {len(keep)} of {q} independent features"
+        return None, float("inf"), f"primal failed ({first}); reduced primal failed ({m})"
 
     def annotate_coverage(self, model, data: FitData) -> None:
         """Coverage flags of the training samples (same attributes as ``fitter=proxy``).

@@ -160,3 +160,95 @@ def test_gproxy_warm_equals_linprog():
                       bounds=[(None, None)] * q + [(None, 0)] * R, method="highs")
         assert r.fitness == pytest.approx(res.fun, rel=1e-7, abs=1e-10)
         assert r.info["measure_primal"] == pytest.approx(res.fun, rel=1e-6, abs=1e-9)
+
+
+# ------------------------------------------------------------------ gproxy final-refit fallback
+
+def _failing_solve(self):
+    from esrl.fitters.lp import LPSolution, Status
+    return LPSolution(Status.kInfeasible)  # what a numerically failed cold dual simplex reported
+
+
+def test_gproxy_refit_falls_back_to_the_primal(monkeypatch):
+    """A failed dual solve rejects the candidate during evolution, but a final refit (robust mode)
+    re-solves (3.27) as a primal and keeps the model (magman seed 2/3 lost their evolved model)."""
+    from esrl.fitters.lp import RowLP, robust_solves
+
+    # hand example of test_gproxy_infeasible_measure_by_hand: d = -1, +1 -> measure 0.002
+    values = np.array([[[0.0], [1.0]], [[0.0], [1.0]]])
+    monkeypatch.setattr(RowLP, "solve", _failing_solve)
+    f, r = gproxy_fit(values, [1, 0])
+    assert r.fitness == np.inf and not r.feasible
+    with robust_solves():
+        r = f.fit({"next_all": values.reshape(4, 1)})
+    assert r.feasible and r.info["fallback"] == "primal"
+    assert r.fitness == pytest.approx(0.002, abs=1e-12)
+    assert abs(r.coef[1]) <= 0.001 + 1e-12  # the optimal set is b in [-0.001, 0.001]
+    # separable case (test_gproxy_separable_gives_zero): measure 0 and P rates the best state highest
+    values = np.array([[[0.0], [1.0], [2.0]], [[5.0], [3.0], [4.0]]])
+    f, _ = gproxy_fit(values, [2, 0])
+    with robust_solves():
+        r = f.fit({"next_all": values.reshape(6, 1)})
+    assert r.fitness == 0.0 and r.coef[1] > 0
+    assert np.all(np.array([-2.0, -1.0, -2.0, -1.0]) * r.coef[1] <= -0.001 + 1e-9)
+
+
+def test_gproxy_fallback_drops_dependent_features(monkeypatch):
+    """When the primal with every feature fails too, dependent columns (here feature 2 = 2 x
+    feature 1, feature 3 = feature 1 - feature 2 / 4) are dropped by pivoted QR; the measure of the
+    rest is that of the one-feature problem, 0.002."""
+    from esrl.fitters import gproxy as gp
+    from esrl.fitters.lp import RowLP, robust_solves
+
+    values = np.array([[[0.0], [1.0]], [[0.0], [1.0]]])
+    values = np.concatenate([values, 2 * values, 0.5 * values], axis=2)
+    monkeypatch.setattr(RowLP, "solve", _failing_solve)
+    calls = []
+    real = gp.GProxyFitter.fallback
+
+    def spy(self, Ds):
+        import scipy.optimize
+        orig = scipy.optimize.linprog
+
+        def lp_once(c, **kw):  # the first (full) primal "fails", the reduced one runs
+            calls.append(len(c) - kw["A_ub"].shape[0])
+            if len(calls) == 1:
+                class R:
+                    status, x, message = 4, None, "numerical difficulties"
+                return R()
+            return orig(c, **kw)
+        monkeypatch.setattr(scipy.optimize, "linprog", lp_once)
+        try:
+            return real(self, Ds)
+        finally:
+            monkeypatch.setattr(scipy.optimize, "linprog", orig)
+
+    monkeypatch.setattr(gp.GProxyFitter, "fallback", spy)
+    f, _ = gproxy_fit(values, [1, 0])
+    with robust_solves():
+        r = f.fit({"next_all": values.reshape(4, 3)})
+    assert calls == [3, 1]
+    assert r.info["fallback"] == "primal on 1 of 3 independent features"
+    assert r.fitness == pytest.approx(0.002, abs=1e-12)
+    assert np.count_nonzero(r.coef[1:]) <= 1
+
+
+def test_gproxy_refit_reloads_the_lp():
+    """A final refit (robust mode) must not solve on the LP state left by the evolution: here the
+    live LP's only row is overwritten behind the fitter's back (as a stale or broken solver state
+    would be); a warm fit with unchanged features would solve on it, the refit reloads the rows
+    and returns the hand value 0.002 of test_gproxy_infeasible_measure_by_hand."""
+    from esrl.fitters.lp import robust_solves
+
+    values = np.array([[[0.0], [1.0]], [[0.0], [1.0]]])
+    f, r = gproxy_fit(values, [1, 0])
+    assert r.fitness == pytest.approx(0.002, abs=1e-12)
+    lp, _ = f.models.get(1)
+    lp.replace_row(0, np.array([1.0, 1.0]))  # d = (+1, +1): separable by b < 0, measure 0
+    stale = f.fit({"next_all": values.reshape(4, 1)})
+    assert stale.fitness == pytest.approx(0.0, abs=1e-12)  # the warm path trusts the live LP
+    n_cold = f.n_cold
+    with robust_solves():
+        r = f.fit({"next_all": values.reshape(4, 1)})
+    assert f.n_cold == n_cold + 1 and not r.info["warm"]
+    assert r.fitness == pytest.approx(0.002, abs=1e-12)
