@@ -62,6 +62,10 @@ class ProxyConfig:
     dist_cap: float = 1.0
     #: factor of dist(j) in fn(j) (thesis: 0.1)
     dist_weight: float = 0.1
+    #: w(x) = 1 / ||s(x) - s(x_des)||^weight_power (ERRATA / thesis: 2). Beyond the thesis: on
+    #: magman (Table 3.3) the 2 makes the few samples next to the goal weigh ~1e4 against 1-10
+    #: elsewhere, and the fittest proxy was right only there; 1 or 0 (uniform) spread the fitness.
+    weight_power: float = 2.0
 
     def __post_init__(self) -> None:
         if not self.tie_tol >= 0:
@@ -69,6 +73,8 @@ class ProxyConfig:
         if self.dist_reference not in DIST_REFERENCES:
             raise ConfigError(f"dist_reference = {self.dist_reference!r} is invalid; valid: "
                               f"{', '.join(DIST_REFERENCES)}")
+        if not self.weight_power >= 0:
+            raise ConfigError(f"weight_power = {self.weight_power} is invalid: must be >= 0 (thesis: 2)")
         if not self.dist_cap >= 0 or not self.dist_weight >= 0:
             raise ConfigError(f"dist_cap = {self.dist_cap}, dist_weight = {self.dist_weight} are invalid: "
                               f"both must be >= 0")
@@ -111,8 +117,8 @@ class ProxyFitter(Fitter):
 
     @staticmethod
     def goal_weights(X: np.ndarray, goal: np.ndarray, low: np.ndarray, high: np.ndarray,
-                     wrap_mask: np.ndarray | None = None) -> np.ndarray:
-        """w(x_i) = 1 / ||s(x_i) - s(x_des)||^2 on [0, 1]-scaled states; goal samples: max other w."""
+                     wrap_mask: np.ndarray | None = None, power: float = 2.0) -> np.ndarray:
+        """w(x_i) = 1 / ||s(x_i) - s(x_des)||^power on [0, 1]-scaled states; goal samples: max other w."""
         span = np.asarray(high, float) - np.asarray(low, float)
         if np.any(~(span > 0)):
             raise ValueError(f"fitter=proxy: state box must have high > low, got low={low}, high={high}")
@@ -123,7 +129,7 @@ class ProxyFitter(Fitter):
         d2 = np.sum(d ** 2, axis=1)
         at_goal = d2 <= GOAL_TOL ** 2
         w = np.empty(len(d2))
-        w[~at_goal] = 1.0 / d2[~at_goal]
+        w[~at_goal] = d2[~at_goal] ** (-0.5 * power)
         w[at_goal] = w[~at_goal].max() if np.any(~at_goal) else 1.0
         return w
 
@@ -140,7 +146,8 @@ class ProxyFitter(Fitter):
                              f"expected N*M = {self.N * self.M}")
         self.best_true = order == 0
         self.w = self.goal_weights(data.point_sets["current"], data.point_sets["goal"], data.arrays["state_low"],
-                                   data.arrays["state_high"], data.arrays.get("wrap_mask"))
+                                   data.arrays["state_high"], data.arrays.get("wrap_mask"),
+                                   self.config.weight_power)
 
     def _values(self, features: dict[str, np.ndarray]) -> np.ndarray | None:
         """(N, M) proxy values, or None when the candidate is not one expression (q != 1)."""

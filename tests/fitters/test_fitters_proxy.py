@@ -39,6 +39,15 @@ def test_proxy_weights_goal_rule():
     f = make("proxy")
     f.bind(data)
     np.testing.assert_allclose(f.w, [4.0, 0.5, 4.0, 1.0])
+    # weight_power 1: 1/||.|| = 1/sqrt(0.25), 1/sqrt(2), goal = max other, 1/sqrt(1)
+    f = make("proxy", weight_power=1.0)
+    f.bind(data)
+    np.testing.assert_allclose(f.w, [2.0, 1 / np.sqrt(2.0), 2.0, 1.0])
+    f = make("proxy", weight_power=0.0)  # uniform
+    f.bind(data)
+    np.testing.assert_allclose(f.w, [1.0, 1.0, 1.0, 1.0])
+    with pytest.raises(Exception, match="weight_power"):
+        make("proxy", weight_power=-1.0)
 
 
 def test_proxy_fitness_by_hand_true_best():
