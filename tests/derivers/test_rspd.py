@@ -268,7 +268,7 @@ def test_optimised_plan_not_worse_than_starts():
     U = d.act(X)
     assert U.shape == (4, 4)
     assert np.all(U >= env.action_low) and np.all(U <= env.action_high)
-    J = plan_value(d.ms, V, 0.99, X, d.cache, np.full(4, 6))
+    J = plan_value(d.ms, V, 0.99, X, d.cache, np.full(4, 6), d.config.path_weight)
     np.testing.assert_allclose(J, d.last_info["v_cand"], rtol=1e-12)
     assert d.last_info["replaced"].all()
     np.testing.assert_array_equal(U, d.cache[:, 0])
