@@ -24,8 +24,10 @@ regressor:
   # Beyond the thesis (issue 3, docs/session5/sngp_modeabc.md): SNGP evolves on the states mapped
   # onto [-1, 1] (the model is rewritten exactly in the raw states), and the B.2 weight bound is
   # 100 instead of 1 (below), so that features of size ~1 can build a V that spans ~70. Measured
-  # with ModeABC on Table 4.2's data, seeds 0-9, 500 generations: S_m 24.3 % with the thesis'
-  # raw states and |beta| <= 1; see the doc for this setting's numbers and the ablations. Use
+  # with ModeABC on Table 4.2's data, 500 generations: S_m 24.3 % (seeds 0-9) with the thesis'
+  # raw states and |beta| <= 1; 89.2 % (seeds 0-9) / 77.2 % (0-19) with this setting (ModeAB
+  # 40.7 %, ModeA 1.0 %, Baseline 0 %, seeds 0-9); magman (Table 4.4) ModeABC 74.9 %. Bounds 30
+  # and 300 were worse (68.6 / 46.8 % against 93.4 / 99.3 % on the same seeds). Use
   #   regressor.input_scale=null fitter.coef_bound=1.0
   # for the thesis' settings.
   input_scale: extent
