@@ -189,7 +189,7 @@ class RSPDConfig:
     #: with 0.01: -3.7). A small epsilon breaks the tie towards the cheapest path; 1 (the plain sum
     #: of rewards) makes the policy myopic, the fitted V being off the rewards' scale. 0 is the
     #: thesis' objective. Measured (docs/benchmarks.md, session 5), 15 Table 5.3 models, Euler:
-    #: median / mean O 93.4 / 88.4 % with 0, 97.3 / 93.5 % with 0.01; magman Table 5.5 likewise.
+    #: median / mean O 93.4 / 88.4 % with 0, 97.5 / 93.8 % with 0.01; magman Table 5.5 likewise.
     path_weight: float = 0.01
     #: not used by this deriver: accepted so that the Table 2.1 bench presets compose with it
     grid_points: list[int] = field(default_factory=list)

@@ -29,9 +29,9 @@ regressor:
 deriver:
   # Beyond the thesis (which predicts with forward Euler and takes H from the fit): the exact RK4
   # step, H >= 14 and the path_weight tie-breaker (the RSPD default 0.01). Measured on the 15
-  # session-4 models (docs/benchmarks.md, session 5): median / mean O 99.6 / 98.4 % against
-  # 97.3 / 93.5 % with Euler and H >= 10. The thesis' setting: deriver.model=euler
-  # deriver.min_model_horizon=10 deriver.path_weight=0
+  # session-4 models (docs/benchmarks.md, session 5): median / mean O 99.6 / 98.1 % against
+  # 97.5 / 93.8 % with Euler and H >= 10 (93.4 / 88.4 % without the tie-breaker). The thesis'
+  # setting: deriver.model=euler deriver.min_model_horizon=1 deriver.path_weight=0
   model: rk4
   min_model_horizon: 14
 sr_data:
