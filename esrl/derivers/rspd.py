@@ -107,10 +107,25 @@ def plan_value(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: np.ndarray
     xp, xL, uL = xs[L - 1, i], xs[L, i], P[i, L - 1]
     J = ms.reward(xp, uL, xL) + gamma * np.asarray(model.value(xL), dtype=np.float64).reshape(-1)
     if path_weight:
+        R = _step_rewards(ms, xs, P, gradients=False)[0]
         for k in range(1, int(L.max())):  # the rewards of the steps before the last
             a = L > k
-            J[a] += path_weight * ms.reward(xs[k - 1, a], P[a, k - 1], xs[k, a])
+            J[a] += path_weight * R[k - 1, a]
     return J
+
+
+def _step_rewards(ms: ModelStep, xs: np.ndarray, P: np.ndarray, gradients: bool):
+    """rho(x_{k-1}, u_k, x_k) of every step k = 1..Hm of every row, (Hm, N), in one batched call
+    (and with ``gradients`` also d/dx_{k-1}, d/du_k, d/dx_k). Steps beyond a row's length are
+    computed on its held states and not used."""
+    Hm, N, n = xs.shape[0] - 1, xs.shape[1], xs.shape[2]
+    m = P.shape[2]
+    xa, xb = xs[:Hm].reshape(Hm * N, n), xs[1:].reshape(Hm * N, n)
+    ua = P[:, :Hm].transpose(1, 0, 2).reshape(Hm * N, m)
+    if not gradients:
+        return (ms.reward(xa, ua, xb).reshape(Hm, N),)
+    r, ax, au, axn = ms.reward_gradients(xa, ua, xb)
+    return r.reshape(Hm, N), ax.reshape(Hm, N, n), au.reshape(Hm, N, m), axn.reshape(Hm, N, n)
 
 
 def plan_value_and_grad(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: np.ndarray, L: np.ndarray,
@@ -127,25 +142,26 @@ def plan_value_and_grad(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: n
     G = np.zeros((N, H, m))
     lam = np.zeros_like(X0)
     term = drdxn + gamma * gv
+    if path_weight:
+        Rs, AX, AU, AXN = _step_rewards(ms, xs, P, gradients=True)
     for k in range(int(L.max()), 0, -1):  # step k: x_k = f(x_{k-1}, u_k) with u_k = P[:, k - 1]
         end = L == k
         mid = (L > k) if path_weight else None  # rows whose step k is before their last
         if end.any():
             lam[end] += term[end]
         if path_weight and mid.any():
-            rk, ax, au, axn = ms.reward_gradients(xs[k - 1, mid], P[mid, k - 1], xs[k, mid])
-            J[mid] += path_weight * rk
-            lam[mid] += path_weight * axn
+            J[mid] += path_weight * Rs[k - 1, mid]
+            lam[mid] += path_weight * AXN[k - 1, mid]
         G[:, k - 1] = np.einsum("bi,bij->bj", lam, Ju[k - 1])
         if end.any():
             G[end, k - 1] += drdu[end]
         if path_weight and mid.any():
-            G[mid, k - 1] += path_weight * au
+            G[mid, k - 1] += path_weight * AU[k - 1, mid]
         lam = np.einsum("bi,bij->bj", lam, Jx[k - 1])
         if end.any():
             lam[end] += drdx[end]
         if path_weight and mid.any():
-            lam[mid] += path_weight * ax
+            lam[mid] += path_weight * AX[k - 1, mid]
     return J, G
 
 
