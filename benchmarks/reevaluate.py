@@ -10,6 +10,8 @@ reference returns R_t^o of its own metrics.json (the same trajectory optimisatio
 setting). OUT_DIR/<job>/ gets metrics.json (the original with the new evaluation) and
 .hydra/config.yaml (the config with the overrides), so ``python -m esrl.report OUT_DIR`` builds
 the tables. With the same settings the numbers equal the original run's (same seed, same result).
+A key missing from an older run's config takes today's default: runs saved before RSPD's
+``path_weight`` existed (session 4 and earlier) need ``deriver.path_weight=0`` to be reproduced.
 """
 from __future__ import annotations
 
