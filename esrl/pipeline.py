@@ -312,12 +312,10 @@ def _load_cached_dataset(path: Path, learner: Any):
     from esrl.trajopt.sampler import TrajectoryDataset
 
     index = path / "index.json"
-    if not index.exists() or not hasattr(learner, "dataset"):
+    if not index.exists() or not hasattr(learner, "restore"):
         return None
     ds = TrajectoryDataset.load(path / "dataset.npz")
-    if "gamma" in learner.cache_key_excludes:
-        ds.gamma = float(learner.config.gamma)  # the gamma of this run, not of the one that sampled
-    learner.dataset = ds  # what learn() leaves behind for fit_data()
+    learner.restore(ds)  # what learn() leaves behind for fit_data(), with this run's settings
     info = dict(read_json(index).get("info", {}))
     info.update({"dataset": ds, "cached": True})
     return LearnResult(model=None, info=info)

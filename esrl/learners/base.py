@@ -16,7 +16,7 @@ class LearnResult:
 
 class Learner:
     #: config keys the learned result does not depend on: left out of the pipeline's stage-cache
-    #: key, so that changing them reuses a cached result (the learner applies them on load)
+    #: key, so that changing them reuses a cached result (the learner's ``restore`` applies them)
     cache_key_excludes: tuple = ()
 
     def learn(self, env, seed: int) -> LearnResult:

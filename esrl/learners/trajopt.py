@@ -114,6 +114,12 @@ class TrajOptLearner(Learner):
         log.info("trajopt: done: %s in %.1f s", ds.summary(), info["runtime_s"])
         return LearnResult(model=None, info=info)
 
+    def restore(self, ds: TrajectoryDataset) -> None:
+        """Adopt a cached data set as if ``learn`` had made it, with this run's gamma (the one key
+        of ``cache_key_excludes``: the samples do not depend on it)."""
+        ds.gamma = float(self.config.gamma)
+        self.dataset = ds
+
     def fit_data(self, env, support: str = "sobol", n_support: int = 500, seed: int = 0):
         """FitData of the last ``learn`` (see TrajectoryDataset.fit_data)."""
         if self.dataset is None:
