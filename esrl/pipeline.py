@@ -86,6 +86,12 @@ def prepare(cfg: DictConfig) -> Prepared:
     if n_steps < ev.success_steps:
         raise ConfigError(f"eval.t_sim = {ev.t_sim} gives {n_steps} steps of dt = {env.dt}; "
                           f"need at least eval.success_steps = {ev.success_steps}")
+    if ev.success_dims is not None:
+        bad = [d for d in ev.success_dims if d >= env.n_states]
+        if bad:
+            raise ConfigError(f"eval.success_dims = {ev.success_dims} is invalid for env={env.plugin_name}: "
+                              f"indices must be < {env.n_states} (state {', '.join(env.state_names)})")
+        env.success_dims = tuple(ev.success_dims)  # this run's success test (every consumer reads the env)
     x0 = env.sample_initial_states(ev.n_initial_states, ev.initial_state_seed)
     return Prepared(cfg, env, learner, deriver, regressor, fitter, sr_data, ev, x0, n_steps)
 

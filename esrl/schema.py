@@ -19,6 +19,8 @@ class EvalConfig:
     batch_size: int = 50  # episodes simulated (and logged) together
     success_steps: int = 25  # the last 25 steps ...
     success_band: float = 0.05  # ... within 5 % of the state range around the goal
+    # ... in these state dims (null: the env's success_dims; the drone's are its position)
+    success_dims: Optional[list[int]] = None
     # Optimality O_t = R_t^o / R_t (chapter 5): run trajectory optimisation from every
     # evaluation initial state over the same horizon for the reference returns R_t^o.
     optimality: bool = False
@@ -34,6 +36,12 @@ class EvalConfig:
             raise ConfigError(f"eval.success_steps = {self.success_steps} is invalid: must be >= 1")
         if not 0 < self.success_band < 1:
             raise ConfigError(f"eval.success_band = {self.success_band} is invalid: must be in (0, 1)")
+        if self.success_dims is not None:
+            dims = list(self.success_dims)
+            if not dims or any(isinstance(d, bool) or int(d) != d or d < 0 for d in dims):
+                raise ConfigError(f"eval.success_dims = {dims} is invalid: must be null (the env's) or a "
+                                  "non-empty list of state indices >= 0")
+            self.success_dims = [int(d) for d in dims]
 
 
 @dataclass

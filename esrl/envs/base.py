@@ -246,3 +246,7 @@ class Env:
 
     # Position/angle dimensions used for the chapter 5 distance D_t.
     position_dims: tuple[int, ...] = ()
+    # Dimensions the success test S_t checks against the goal band (empty: every dimension, the
+    # thesis' "the last 25 steps lie within 5 % around the goal state"); ``eval.success_dims``
+    # overrides it per run.
+    success_dims: tuple[int, ...] = ()

@@ -70,6 +70,14 @@ class Drone(Env):
     action_names = ("T", "l", "m", "n")
     wrap_dims = ()  # Euler angles stay within +-1.5 rad (Table A.3); theta = +-pi/2 is singular.
     position_dims = (0, 1, 2)
+    # Success is the strike: the last 25 steps' *position* within the 5 % band around [1, 1, 0].
+    # The benchmark's goal (5.4.2) is to "hit the desired point [1, 1, 0] in a kamikaze way" with
+    # "only one hit to the ground allowed"; aligning the angles and dropping the velocity to zero
+    # are "desirable" (the reward's business). After the hit the state is frozen, velocities
+    # included (ERRATA), so a full-state test would judge the frozen impact velocity of a drone
+    # lying on the ground. A reading of the text, beyond the ERRATA: eval.success_dims=[0,1,...,11]
+    # gives the full-state test (docs/benchmarks.md, session 7, reports both).
+    success_dims = (0, 1, 2)
     default_state_low = (-2.0, -2.0, 0.0, -1.5, -1.5, -1.5, -2.0, -2.0, -2.0, -1.3, -1.3, -1.3)
     default_state_high = (2.0, 2.0, 2.0, 1.5, 1.5, 1.5, 2.0, 2.0, 2.0, 1.3, 1.3, 1.3)
     default_action_low = (-3.3354, -0.408, -0.408, -0.408)

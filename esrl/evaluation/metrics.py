@@ -21,8 +21,9 @@ position_distance (D_t) ||x_des - x_T||_2 over ``env.position_dims`` only, unsca
                         that declares no position dims uses all dims.
 success (S_t)           the last 25 *states* of the trajectory, x_{T-24}..x_T, all lie in the 5 %
                         band around the goal: |x_i - x_des,i| <= 0.05 (high_i - low_i) in every
-                        dim i (4.5, 5.4.2). The boundary counts as inside. A trajectory with fewer
-                        than 25 states is not successful.
+                        dim i of ``env.success_dims`` (4.5, 5.4.2; empty = every dim, the default;
+                        the drone checks its position, see esrl.envs.drone). The boundary counts as
+                        inside. A trajectory with fewer than 25 states is not successful.
 P_alg                   mean_j(p_baseline^j / p_alg^j) * 100 % over runs j paired by initial state
                         (2.3). 100 % for the baseline, > 100 % is better than the baseline.
 T_alg                   mean_j(t_alg^j / t_baseline^j) * 100 % (2.3); < 100 % is faster.
@@ -86,10 +87,12 @@ def position_distance(env, final_states: np.ndarray) -> np.ndarray | float:
 
 # --- success -----------------------------------------------------------------------------------
 def within_band(env, states: np.ndarray, band: float = SUCCESS_BAND) -> np.ndarray:
-    """(..., n) -> (...) bool: every dim within ``band`` * (high - low) of the goal."""
+    """(..., n) -> (...) bool: every dim of ``env.success_dims`` (all if empty) within
+    ``band`` * (high - low) of the goal."""
     tol = band * (np.asarray(env.state_high, dtype=np.float64) - np.asarray(env.state_low, dtype=np.float64))
     d = np.abs(env.state_difference(np.asarray(states, dtype=np.float64), env.goal))
-    return np.all(d <= tol, axis=-1)
+    dims = list(getattr(env, "success_dims", ()) or range(d.shape[-1]))
+    return np.all(d[..., dims] <= tol[dims], axis=-1)
 
 
 def success(env, states: np.ndarray, window: int = SUCCESS_WINDOW,

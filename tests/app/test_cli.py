@@ -57,6 +57,8 @@ BAD = [
     (["env=magman", "env.n_coils=0"], ["n_coils = 0"]),
     (["deriver=grid", "deriver.grid_points=[1]"], ["grid_points[0] = 1 is invalid"]),
     (["learner.actions=[[-5,0,5]]"], ["-5", "action"]),
+    (["eval.success_dims=[2]"], ["eval.success_dims = [2] is invalid for env=pendulum", "< 2"]),
+    (["eval.success_dims=[-1]"], ["eval.success_dims = [-1] is invalid"]),
 ]
 
 

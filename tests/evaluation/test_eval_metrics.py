@@ -87,6 +87,35 @@ def test_success_needs_25_states_and_all_dims(box_env, linear_env):
     assert M.success_rate([True, False, True, True]) == 0.75
 
 
+def test_success_checks_only_the_success_dims(box_env):
+    # box bands: 0.1, 0.1, 0.5 around (1, 0, 5); the third dim far out of its band
+    s = np.tile([1.09, -0.1, 9.0], (25, 1))
+    assert M.success(box_env, s) is False
+    box_env.success_dims = (0, 1)
+    assert M.success(box_env, s) is True
+    s[3, 1] = 0.11                 # one of the 25 states leaves the band of a checked dim
+    assert M.success(box_env, s) is False
+
+
+def test_drone_success_is_the_strike_position():
+    import esrl
+
+    env = esrl.make("env", "drone")
+    assert env.success_dims == (0, 1, 2)
+    # a drone frozen on the ground 0.1 m from [1, 1] with its impact velocity and tilt: bands are
+    # 0.2 m in x, y (span 4 m) and 0.1 m in z (span 2 m); velocity 2 m/s >> 0.2 m/s, angle 0.5 rad
+    hit = np.zeros(12)
+    hit[:3] = [1.1, 0.9, 0.0]
+    hit[3], hit[8] = 0.5, 2.0
+    states = np.tile(hit, (25, 1))
+    assert M.success(env, states) is True
+    env.success_dims = tuple(range(12))  # the full-state reading
+    assert M.success(env, states) is False
+    env.success_dims = (0, 1, 2)
+    states[:, 0] = 1.21                  # 0.21 m off in x: outside the 0.2 m band
+    assert M.success(env, states) is False
+
+
 def test_success_wrapped_angle(angle_env):
     # band for alpha: 0.05 * 2 pi = 0.314..; goal at the seam, pi - 0.1: states at -pi + 0.1
     # are 0.2 away the short way round (inside)
