@@ -47,7 +47,7 @@ import time
 import numpy as np
 
 import esrl
-from esrl.trajopt import TrajOptConfig, optimize
+from esrl.trajopt import SolverConfig, TrajOptConfig, optimize
 from esrl.trajopt.horizon import batch_size
 from esrl.trajopt.sampler import quasi_random_states
 
@@ -244,6 +244,8 @@ def main() -> None:
     ap.add_argument("--horizon", type=int, default=150)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--n-starts", type=int, default=8)
+    ap.add_argument("--kernel", default="auto", choices=["auto", "numba", "numpy"],
+                    help="solver.kernel: the per-step passes compiled (numba) or numpy (see esrl.trajopt.kernels)")
     ap.add_argument("--batch-states", type=int, default=TrajOptConfig.batch_states,
                     help="initial states optimised together (default 0: automatic, see trajopt.horizon.batch_size)")
     args = ap.parse_args(argv)
@@ -254,13 +256,16 @@ def main() -> None:
         return
     env = make_env()
     N = args.horizon
+    solver = SolverConfig(kernel=args.kernel)
     cfg = TrajOptConfig(horizon_max=N, n_starts=args.n_starts, horizon_search="none",
-                        batch_states=args.batch_states)
-    print(f"load before: {os.getloadavg()}")
-    # warm-up: compile the sympy functions once (not timed)
+                        batch_states=args.batch_states, solver=solver)
+    print(f"load before: {os.getloadavg()}; solver.kernel = {args.kernel}")
+    # warm-up: compile the sympy functions (and the numba kernels) once (not timed)
+    c0 = time.process_time()
     optimize(env, np.array([[0.3, 0.0]]), TrajOptConfig(horizon_max=20, n_starts=1, retries=0,
-                                                        horizon_search="none"), np.random.default_rng(0),
-             search=False)
+                                                        horizon_search="none", solver=solver),
+             np.random.default_rng(0), search=False)
+    print(f"esrl warm-up (sympy / numba compilation): {time.process_time() - c0:.2f} CPU-s (not counted)")
     ip = Ipopt(env, N)
     print(f"CasADi nlpsol build: {ip.build_s:.2f} s (not counted)")
 

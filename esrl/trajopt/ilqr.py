@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from esrl.registry import ConfigError
+from esrl.trajopt.kernels import backward_m1, check_kernel, forward_kernel, use_numba
 from esrl.trajopt.problem import Problem
 
 log = logging.getLogger(__name__)
@@ -92,6 +93,12 @@ class SolverConfig:
     convexify: bool = True
     #: projected-Newton iterations of the box QP (more than one action)
     qp_iterations: int = 30
+    #: per-step passes: ``auto`` (compiled numba kernels where they apply: one action and
+    #: n < MATMUL_STATES for the backward pass, a fused sympy step without ``post_step`` for the
+    #: forward pass; numpy elsewhere or without numba), ``numba`` (the same, an error without
+    #: numba), ``numpy`` (the numpy passes only). Same numbers bit for bit either way
+    #: (esrl.trajopt.kernels); an implementation choice, not a thesis setting
+    kernel: str = "auto"
 
     def __post_init__(self) -> None:
         for name in ("max_iterations", "max_inner", "max_outer", "qp_iterations", "box_margin_ramp"):
@@ -113,6 +120,7 @@ class SolverConfig:
         if not (self.tol_early >= 0 and 0 <= self.mu_small_step <= 1):
             raise ConfigError(f"solver.tol_early = {self.tol_early} / mu_small_step = {self.mu_small_step} are "
                               f"invalid: need tol_early >= 0 and mu_small_step in [0, 1]")
+        check_kernel(self.kernel)
         al = [float(a) for a in self.alphas]
         if not al or any(not (0 < a <= 1) for a in al):
             raise ConfigError(f"solver.alphas = {list(self.alphas)} is invalid: non-empty, each in (0, 1]")
@@ -507,7 +515,13 @@ def _backward(p: Problem, D, U, phi_x, phi_xx, mu, kprev, cfg: SolverConfig):
     kk = np.empty((m, B))
     free = np.empty(B, dtype=bool)
     gain = np.empty(B)
-    for k in range(N - 1, -1, -1):
+    compiled = m == 1 and use_numba(cfg.kernel)
+    if compiled:
+        # the same recursion compiled (esrl.trajopt.kernels): bit-identical, no per-step numpy calls
+        c_ = np.ascontiguousarray
+        backward_m1()(F, cz, czz, c_(R) if use_mu else np.zeros((1, 1, 1, 1)), use_mu, c_(lo_all), c_(hi_all),
+                      Vx, Vxx, k_all, K_all, Qz_all, Qzz_all)
+    for k in (() if compiled else range(N - 1, -1, -1)):
         Fk = F[k]
         Qz, Qzz = Qz_all[k], Qzz_all[k]
         multiply(Fk, Vx[:, None], out=t_FV)
@@ -594,7 +608,7 @@ def _backward(p: Problem, D, U, phi_x, phi_xx, mu, kprev, cfg: SolverConfig):
     return np.ascontiguousarray(kB), np.ascontiguousarray(K_all.transpose(3, 0, 1, 2)), dV, gn
 
 
-def _forward(p: Problem, x0, X, U, kff, K, alphas, live=None):
+def _forward(p: Problem, x0, X, U, kff, K, alphas, live=None, kernel: str = "numpy"):
     """Closed-loop rollouts for every alpha: (Xn (B, A, N+1, n), Un (B, A, N, m)).
 
     Works on transposed (n, B*A) arrays (one contiguous row per state variable). The loop over
@@ -618,6 +632,14 @@ def _forward(p: Problem, x0, X, U, kff, K, alphas, live=None):
     Xn[0] = np.repeat(x0, A, axis=0).T
     lv = None if live is None else np.ascontiguousarray(np.repeat(live, A, axis=0).T)  # (N, B*A)
     all_live = None if lv is None else lv.all(axis=1)
+    fk = forward_kernel(p) if use_numba(kernel) else None
+    if fk is not None:
+        # the same rollouts compiled with the fused RK4 step (esrl.trajopt.kernels): bit-identical
+        fk(Xt, Kt, ubt, lo[:, 0], hi[:, 0], Xn, Un, _NO_LIVE if lv is None else lv,
+           _ALL_LIVE if all_live is None else all_live, lv is not None)
+        Xn = Xn.transpose(2, 0, 1).reshape(B, A, N + 1, n)
+        Un = Un.transpose(2, 0, 1).reshape(B, A, N, m)
+        return Xn, Un
     dx = np.empty((n, BA))
     Kdx = np.empty((m, n, BA))
     add_reduce, subtract, multiply, maximum, minimum = np.add.reduce, np.subtract, np.multiply, np.maximum, np.minimum
@@ -636,6 +658,10 @@ def _forward(p: Problem, x0, X, U, kff, K, alphas, live=None):
     Xn = Xn.transpose(2, 0, 1).reshape(B, A, N + 1, n)
     Un = Un.transpose(2, 0, 1).reshape(B, A, N, m)
     return Xn, Un
+
+
+_NO_LIVE = np.ones((1, 1), dtype=bool)
+_ALL_LIVE = np.ones(1, dtype=bool)
 
 
 def _rollout(p: Problem, x0: np.ndarray, U: np.ndarray, live: np.ndarray | None) -> np.ndarray:
@@ -739,7 +765,7 @@ def solve(problem: Problem, x0: np.ndarray, U0: np.ndarray, cfg: SolverConfig | 
             gnorm = gnorm * N / N_own[idx]
         kprev[idx] = kff
         K_last[idx] = K
-        Xn, Un = _forward(p, x0[idx], Xi, Ui, kff, K, alphas, None if live is None else live[idx])
+        Xn, Un = _forward(p, x0[idx], Xi, Ui, kff, K, alphas, None if live is None else live[idx], cfg.kernel)
         Bi, A = len(idx), len(alphas)
         cn = costs(Xn.reshape(Bi * A, N + 1, p.n), Un.reshape(Bi * A, N, m), np.repeat(idx, A))
         Jn = al.objective(Xn.reshape(Bi * A, N + 1, p.n), cn, np.repeat(idx, A)).reshape(Bi, A)
