@@ -161,7 +161,7 @@ class TrajOptConfig:
 def make_problem(env, N: int, cfg: TrajOptConfig) -> Problem:
     """Problem (5.2) of ``env`` at horizon N with the constraint and model settings of ``cfg``."""
     return Problem(env, N, convexify=cfg.solver.convexify, state_dims=cfg.state_dims,
-                   post_step=cfg.model_post_step)
+                   post_step=cfg.model_post_step, kernel=cfg.solver.kernel)
 
 
 @dataclass

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import inspect
 import logging
-import re
 import weakref
 
 import numpy as np
@@ -171,44 +170,193 @@ def backward_m1():
     return _BACKWARD
 
 
+# --- sympy's generated numpy code as scalar numba code ------------------------------------------
+class _ScalarPowers:
+    """AST rewrite of ``a ** b`` into numpy's own evaluation of ``array ** b``: numpy computes
+    ``x ** 2`` as ``x * x``, ``x ** -1`` as ``1 / x`` and ``x ** 0.5`` as ``sqrt(x)`` (its fast
+    scalar powers), every other exponent with the C library's ``pow``; numba would evaluate an
+    integer power by repeated multiplication (other rounding)."""
+
+    @staticmethod
+    def constant(node):
+        import ast
+
+        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and not isinstance(node.value, bool):
+            return float(node.value)
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+            v = _ScalarPowers.constant(node.operand)
+            return None if v is None else (-v if isinstance(node.op, ast.USub) else v)
+        if isinstance(node, ast.BinOp) and isinstance(node.op, (ast.Add, ast.Sub, ast.Mult, ast.Div)):
+            a, b = _ScalarPowers.constant(node.left), _ScalarPowers.constant(node.right)
+            if a is None or b is None or (isinstance(node.op, ast.Div) and b == 0):
+                return None
+            return {ast.Add: a + b, ast.Sub: a - b, ast.Mult: a * b, ast.Div: a / b if b else 0.0}[type(node.op)]
+        return None
+
+
+def _scalar_source(fun, name: str) -> str | None:
+    """The source of ``fun`` (sympy's ``lambdify`` of a list of expressions: one function,
+    assignments, ``return [...]``) as a scalar function ``name`` for numba: powers as numpy
+    evaluates them (``_ScalarPowers``), the returned list a tuple. None if it has another form."""
+    import ast
+
+    try:
+        tree = ast.parse(inspect.getsource(fun))
+    except (OSError, TypeError, SyntaxError, IndentationError):
+        return None
+    if len(tree.body) != 1 or not isinstance(tree.body[0], ast.FunctionDef):
+        return None
+    fd = tree.body[0]
+    if not fd.name.startswith("_lambdifygenerated") or not fd.body or not isinstance(fd.body[-1], ast.Return):
+        return None
+    ret = fd.body[-1]
+    if not isinstance(ret.value, ast.List) or not ret.value.elts:
+        return None
+    if not all(isinstance(st, ast.Assign) for st in fd.body[:-1]):
+        return None
+
+    class T(ast.NodeTransformer):
+        def visit_BinOp(self, node):
+            self.generic_visit(node)
+            if not isinstance(node.op, ast.Pow):
+                return node
+            c = _ScalarPowers.constant(node.right)
+            call = lambda f, *a: ast.Call(func=ast.Name(id=f, ctx=ast.Load()), args=list(a), keywords=[])  # noqa: E731
+            if c is None:
+                return call("_np_pow", node.left, node.right)
+            if c == 2.0:
+                return call("_np_square", node.left)
+            if c == -1.0:
+                return ast.BinOp(left=ast.Constant(1.0), op=ast.Div(), right=node.left)
+            if c == 0.5:
+                return call("_np_sqrt", node.left)
+            return call("_np_pow", node.left, ast.Constant(c))
+
+    T().visit(fd)
+    ret.value = ast.Tuple(elts=ret.value.elts, ctx=ast.Load())
+    fd.name = name
+    fd.decorator_list = []
+    ast.fix_missing_locations(tree)
+    return ast.unparse(tree)
+
+
+def _helpers(nb):
+    import numpy as _np
+
+    @nb.njit(cache=False, inline="always")
+    def _np_square(a):
+        return a * a
+
+    @nb.njit(cache=False, inline="always")
+    def _np_sqrt(a):
+        return _np.sqrt(a)
+
+    @nb.njit(cache=False, inline="always")
+    def _np_pow(a, b):
+        return _np.power(a, b)
+
+    return {"_np_square": _np_square, "_np_sqrt": _np_sqrt, "_np_pow": _np_pow}
+
+
+def scalar_function(fun, name: str = "_scalar"):
+    """``fun`` (sympy's lambdify code) compiled by numba as a scalar function returning a tuple,
+    or None (another form, or an expression numba cannot compile)."""
+    nb = numba_module()
+    src = _scalar_source(fun, name) if nb is not None else None
+    if src is None:
+        return None
+    ns = dict(getattr(fun, "__globals__", {}))
+    ns.update(_helpers(nb))
+    try:
+        exec(compile(src, f"<esrl.trajopt.kernels {name}>", "exec"), ns)  # sympy's generated code, rewritten
+        return nb.njit(cache=False)(ns[name])
+    except Exception as e:  # noqa: BLE001 - numba cannot type it: the numpy function is used
+        log.debug("trajopt kernels: %s not compiled (%s)", name, e)
+        return None
+
+
+_ROWS_TEMPLATE = """
+def rows(cols, out, idx):
+    for j in range(cols.shape[1]):
+        r = f({args})
+{writes}
+"""
+
+
+class RowKernel:
+    """A lambdified function of k scalar arguments returning R values, evaluated point by point
+    by numba: ``kernel(cols (k, M), out (>R, M), idx (R,))`` writes value i of point j into
+    out[idx[i], j] (constants included). Built by ``row_kernel``."""
+
+    def __init__(self, f, n_args: int, n_out: int):
+        nb = numba_module()
+        args = ", ".join(f"cols[{a}, j]" for a in range(n_args))
+        writes = "\n".join(f"        out[idx[{i}], j] = r[{i}]" for i in range(n_out))
+        ns = {"f": f}
+        exec(compile(_ROWS_TEMPLATE.format(args=args, writes=writes), "<esrl.trajopt.kernels rows>", "exec"), ns)
+        self.n_args, self.n_out = n_args, n_out
+        self._k = nb.njit(cache=False)(ns["rows"])
+
+    def __call__(self, cols: np.ndarray, out: np.ndarray, idx: np.ndarray) -> None:
+        self._k(cols, out, idx)
+
+
+_ROW_CACHE: dict = {}
+
+
+def row_kernel(fun, n_args: int, check_points: np.ndarray):
+    """A ``RowKernel`` of ``fun`` (sympy's lambdify code, ``n_args`` arguments), if its values on
+    ``check_points`` (n_args, M) are bit-identical to ``fun``'s own (numpy); else None. Cached
+    per function object."""
+    key = id(fun)
+    hit = _ROW_CACHE.get(key)
+    if hit is not None and hit[0] is fun:
+        return hit[1]
+    kern = None
+    f = scalar_function(fun)
+    if f is not None:
+        try:
+            ref_rows = fun(*check_points)
+            R = len(ref_rows)
+            M = check_points.shape[1]
+            ref = np.empty((R, M))
+            for i, r in enumerate(ref_rows):
+                ref[i] = r
+            kern = RowKernel(f, n_args, R)
+            got = np.full((R, M), np.nan)
+            kern(np.ascontiguousarray(check_points, dtype=np.float64), got, np.arange(R))
+            if not np.array_equal(got, ref, equal_nan=True):
+                log.debug("trajopt kernels: compiled %s differs from numpy's; numpy is used", fun)
+                kern = None
+        except Exception as e:  # noqa: BLE001
+            log.debug("trajopt kernels: %s not compiled (%s)", fun, e)
+            kern = None
+    _ROW_CACHE[key] = (fun, kern)
+    return kern
+
+
 # --- forward pass --------------------------------------------------------------------------------
 _FORWARD_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
-_FORWARD_TEMPLATE = '''
+_FORWARD_TEMPLATE = """
 def forward(Xt, Kt, ubt, lo, hi, Xn, Un, lv, all_live, has_live):
     N = Un.shape[0]
     BA = Un.shape[2]
     for r in range(BA):
         for k in range(N):
 {body}
-'''
+"""
 
 
-def _step_source(fused) -> str | None:
-    """The source of ``fused`` (sympy's lambdify of the RK4 step) with ``return [..]`` turned
-    into a tuple, or None if it does not have the expected form."""
-    try:
-        src = inspect.getsource(fused)
-    except (OSError, TypeError):
-        return None
-    lines = src.rstrip().split("\n")
-    if not lines or not re.match(r"^def _lambdifygenerated\(", lines[0]):
-        return None
-    last = lines[-1]
-    m = re.match(r"^(\s+)return \[(.*)\]$", last)
-    if m is None:
-        return None
-    lines[-1] = f"{m.group(1)}return ({m.group(2)},)"
-    return "\n".join(lines).replace("def _lambdifygenerated(", "def _step(", 1)
-
-
-def _check_points(problem, M: int = 64) -> tuple[np.ndarray, np.ndarray]:
-    rng = np.random.default_rng(12345)
+def check_points(problem, M: int = 64, seed: int = 12345) -> np.ndarray:
+    """(n + m, M) fixed states (the box and 10 % beyond; wrapped dims over [-pi, pi]) and actions
+    at which a compiled function must reproduce the numpy one bit for bit."""
+    rng = np.random.default_rng(seed)
     lo = np.where(np.isfinite(problem.x_low), problem.x_low, -np.pi)
     hi = np.where(np.isfinite(problem.x_high), problem.x_high, np.pi)
     X = rng.uniform(lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo), (M, problem.n))
     U = rng.uniform(problem.u_low, problem.u_high, (M, problem.m))
-    return X, U
+    return np.ascontiguousarray(np.concatenate([X, U], axis=1).T)
 
 
 def forward_kernel(problem):
@@ -236,24 +384,22 @@ def forward_kernel(problem):
 
 def _build_forward(p):
     nb = numba_module()
-    src = _step_source(p._fused)
-    if nb is None or src is None:
+    if nb is None:
         return None
     n, m = p.n, p.m
-    ns = dict(p._fused.__globals__)
+    step = scalar_function(p._fused, "_step")
+    if step is None:
+        return None
+    pts = check_points(p)
+    ref = np.empty((n, pts.shape[1]))
+    for i, row in enumerate(p._fused(*pts)):
+        ref[i] = row
+    got = np.empty_like(ref)
     try:
-        exec(compile(src, "<esrl.trajopt.kernels step>", "exec"), ns)  # sympy's own generated code
-        step = nb.njit(cache=False)(ns["_step"])
-        # the step alone, against the numpy one (bit for bit)
-        X, U = _check_points(p)
-        ref = np.empty((n, len(X)))
-        for i, row in enumerate(p._fused(*np.ascontiguousarray(X.T), *np.ascontiguousarray(U.T))):
-            ref[i] = row
-        got = np.empty_like(ref)
-        for b in range(len(X)):
-            got[:, b] = step(*X[b], *U[b])
-    except Exception as e:  # noqa: BLE001 - an expression numba cannot type: numpy step
-        log.debug("trajopt kernels: no compiled step for %s (%s)", type(p.env).__name__, e)
+        for b in range(pts.shape[1]):
+            got[:, b] = step(*pts[:, b])
+    except Exception as e:  # noqa: BLE001
+        log.debug("trajopt kernels: compiled step of %s failed (%s)", type(p.env).__name__, e)
         return None
     if not np.array_equal(got, ref, equal_nan=True):
         log.debug("trajopt kernels: compiled step of %s differs from numpy's; numpy forward pass",

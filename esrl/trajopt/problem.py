@@ -134,7 +134,8 @@ class Problem:
     """Problem (5.2) of ``env`` with horizon ``N``; every method is batched over trajectories."""
 
     def __init__(self, env, N: int, *, convexify: bool = True, state_constraints: bool = True,
-                 fused: bool = True, terminal: str = "goal", state_dims=None, post_step: bool = True):
+                 fused: bool = True, terminal: str = "goal", state_dims=None, post_step: bool = True,
+                 kernel: str = "auto"):
         if int(N) < 1:
             raise ValueError(f"horizon N = {N} is invalid: must be >= 1")
         if terminal not in ("goal", "free"):
@@ -170,6 +171,25 @@ class Problem:
         self._post_t = getattr(env, "post_step_t", None) if not self.wrap_mask.any() else None
         self._fused = fused_step(env) if fused else None
         self._fused_jac = fused_step_jacobians(env) if fused else None
+        # ``kernel`` (SolverConfig.kernel): the compiled sympy functions of esrl.trajopt.kernels
+        # for the Jacobians and reward derivatives (bit-identical; numpy where they do not apply)
+        from esrl.trajopt.kernels import check_kernel
+
+        self.kernel = check_kernel(kernel)
+        self._row_kernels = None
+
+    def row_kernels(self) -> dict:
+        """{"jac", "grad", "hess"}: (RowKernel or None, output row indices) of the fused RK4
+        Jacobians, the reward gradients and the reward Hessian (``esrl.trajopt.kernels``); all
+        None with ``kernel = numpy`` or without numba."""
+        if self._row_kernels is None:
+            from esrl.trajopt import kernels
+
+            out = {"jac": (None, None), "grad": (None, None), "hess": (None, None)}
+            if kernels.use_numba(self.kernel):
+                out = _row_kernels_of(self)
+            self._row_kernels = out
+        return self._row_kernels
 
     # --- dynamics ------------------------------------------------------------------------------
     def _post(self, X: np.ndarray, raw: np.ndarray) -> np.ndarray:
@@ -242,10 +262,14 @@ class Problem:
         n, m = self.n, self.m
         if self._fused_jac is not None:
             M = len(X)
-            rows = self._fused_jac(*np.ascontiguousarray(X.T), *np.ascontiguousarray(U.T))
             out = np.empty((n + n * n + n * m, M))
-            for i, r in enumerate(rows):
-                out[i] = r  # constants broadcast
+            jk, jidx = self.row_kernels()["jac"]
+            if jk is not None:
+                jk(np.ascontiguousarray(np.concatenate([X, U], axis=1).T), out, jidx)
+            else:
+                rows = self._fused_jac(*np.ascontiguousarray(X.T), *np.ascontiguousarray(U.T))
+                for i, r in enumerate(rows):
+                    out[i] = r  # constants broadcast
             raw = out[:n].T
             A = np.ascontiguousarray(out[n:n + n * n].T).reshape(M, n, n)
             Bu = np.ascontiguousarray(out[n + n * n:].T).reshape(M, n, m)
@@ -284,9 +308,17 @@ class Problem:
         xn = X[:, 1:].reshape(M, n)
         u = U.reshape(M, m)
         A, Bu = self.dynamics_jacobians(x, u, xn)
-        r, rx, ru, rxn = self.env.symbolic.reward_gradients(x, u, xn)
         Hfun, uses_next = _reward_hessian(self.env)
-        H = -Hfun(*_columns(x, u, xn))  # cost Hessian over (x, u, xn)
+        rk = self.row_kernels()
+        if rk["grad"][0] is not None and rk["hess"][0] is not None:
+            # the same functions compiled (Batched's layout: zero rows, the rest written by index)
+            cols = np.ascontiguousarray(np.concatenate([x, u, xn], axis=1).T)
+            G = _batched_rows(rk["grad"], self.env.symbolic._RG, cols)
+            r, rx, ru, rxn = G[:, 0], G[:, 1:1 + n], G[:, 1 + n:1 + n + m], G[:, 1 + n + m:]
+            H = -_batched_rows(rk["hess"], Hfun, cols)
+        else:
+            r, rx, ru, rxn = self.env.symbolic.reward_gradients(x, u, xn)
+            H = -Hfun(*_columns(x, u, xn))  # cost Hessian over (x, u, xn)
         cx, cu = -rx, -ru
         ix, iu, ixn = slice(0, n), slice(n, n + m), slice(n + m, 2 * n + m)
         if uses_next:
@@ -340,6 +372,46 @@ class Problem:
         if self.wrap_mask.any():
             X[..., self.wrap_mask] = wrap_angle(X[..., self.wrap_mask])
         return X
+
+
+_ROWK_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _row_kernels_of(problem) -> dict:
+    """``Problem.row_kernels`` of an env (cached per env: the functions depend on the env only)."""
+    from esrl.trajopt import kernels
+
+    env = problem.env
+    try:
+        return _ROWK_CACHE[env]
+    except KeyError:
+        pass
+    n, m = problem.n, problem.m
+    pts = kernels.check_points(problem)  # (n + m, M)
+    nxt = kernels.check_points(problem, seed=54321)[:n]
+    pts3 = np.ascontiguousarray(np.concatenate([pts, nxt]))  # (x, u, xn)
+    out = {"jac": (None, None), "grad": (None, None), "hess": (None, None)}
+    if problem._fused_jac is not None:
+        jk = kernels.row_kernel(problem._fused_jac, n + m, pts)
+        out["jac"] = (jk, np.arange(n + n * n + n * m)) if jk is not None else (None, None)
+    RG = env.symbolic._RG
+    Hfun, _ = _reward_hessian(env)
+    for name, bt in (("grad", RG), ("hess", Hfun)):
+        if bt._f is not None:
+            k = kernels.row_kernel(bt._f, 2 * n + m, pts3)
+            if k is not None:
+                out[name] = (k, np.asarray(bt.nonzero, dtype=np.int64))
+    _ROWK_CACHE[env] = out
+    return out
+
+
+def _batched_rows(kern_idx, batched, cols: np.ndarray) -> np.ndarray:
+    """``batched(*cols)`` (esrl.envs.symbolic.Batched) by its compiled RowKernel: (M, *shape)."""
+    kern, idx = kern_idx
+    M = cols.shape[1]
+    out = np.zeros((batched.size, M))
+    kern(cols, out, idx)
+    return np.ascontiguousarray(out.T).reshape((M,) + batched.shape)
 
 
 def _columns(*arrays: np.ndarray) -> list[np.ndarray]:

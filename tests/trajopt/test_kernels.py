@@ -123,6 +123,42 @@ def test_kernel_config_and_fallbacks():
     with pytest.raises(ConfigError, match="solver.kernel = 'fast' is invalid; valid: auto, numba, numpy"):
         SolverConfig(kernel="fast")
     assert kernels.use_numba("auto") and kernels.use_numba("numba") and not kernels.use_numba("numpy")
-    assert kernels._step_source(len) is None  # not sympy's generated code: no compiled step
+    assert kernels._scalar_source(len, "f") is None  # not sympy's generated code: no compiled step
     # a problem without the fused sympy step (the magman: post_step rail stops) keeps numpy
     assert kernels.forward_kernel(Problem(esrl.make("env", "magman"), 5)) is None
+
+
+def test_scalar_translation_evaluates_powers_as_numpy():
+    import sympy
+
+    x, y = sympy.symbols("x y", real=True)
+    exprs = [x**2, x**3, x**4, 1 / x, x**-2, sympy.sqrt(x), x**sympy.Rational(3, 2), x**y, (x + 1)**-1.0,
+             sympy.sin(x) * y**2 - 3, sympy.Integer(2), y / (sympy.sqrt(x**2 + 1) + 1)]
+    f = sympy.lambdify([x, y], exprs, modules="numpy", cse=True)
+    src = kernels._scalar_source(f, "g")
+    assert "**" not in src and "return (" in src
+    rng = np.random.default_rng(5)
+    pts = np.ascontiguousarray(np.stack([rng.uniform(0.01, 50.0, 4000), rng.uniform(-3.0, 3.0, 4000)]))
+    k = kernels.row_kernel(f, 2, pts[:, :64])
+    assert k is not None  # bit-identical on the check points
+    out = np.full((len(exprs) + 2, pts.shape[1]), -7.0)
+    idx = np.arange(2, len(exprs) + 2)  # written by index: rows 0, 1 untouched
+    k(pts, out, idx)
+    assert np.all(out[:2] == -7.0)
+    for i, r in enumerate(f(*pts)):
+        np.testing.assert_array_equal(out[2 + i], np.broadcast_to(r, pts.shape[1]))  # 4000 points, bit for bit
+
+
+def test_compiled_derivatives_are_bit_identical():
+    env = pendulum()
+    rng = np.random.default_rng(11)
+    B, N = 5, 12
+    X = rng.uniform([-4.0, -30.0], [4.0, 30.0], (B, N + 1, 2))
+    U = rng.uniform(-2.0, 2.0, (B, N, 1))
+    pa, pb = Problem(env, N, kernel="numpy"), Problem(env, N, kernel="numba")
+    assert all(k is not None for k, _ in pb.row_kernels().values())
+    assert all(k is None for k, _ in pa.row_kernels().values())
+    da, db = pa.derivatives(X, U), pb.derivatives(X, U)
+    for f in ("A", "Bu", "c", "cx", "cu", "cxx", "cuu", "cux"):
+        np.testing.assert_array_equal(getattr(da, f), getattr(db, f))
+    assert np.abs(da.cxx).max() > 1 and np.abs(da.A[..., 0, 1]).max() > 0.01
