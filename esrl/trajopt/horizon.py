@@ -85,10 +85,11 @@ class TrajOptConfig:
     continuation_tol: float = 1e-5
     continuation_tol_early: float = 1e-4
     #: ``prune_factor`` of those continuation solves (0: ``prune_factor`` itself): only their best
-    #: start matters, so a start 10 % above the best finished one is dropped (measured on 250
-    #: Sobol pendulum states: no final cost changed by more than 1e-7 through it; the swing-up's
-    #: N = 68 multi-start needs 71 instead of 108 iterations)
-    continuation_prune_factor: float = 1.1
+    #: start matters, so a start 1 % above the best finished one is dropped (measured on 250
+    #: Sobol pendulum states, 1.01 against session 6's 1.1: no final cost changed by more than
+    #: 3.2e-9 relative; the swing-up's N = 68 multi-start needs 34 instead of 71 iterations, and
+    #: 71 instead of 108 against 1.5). 1.1 restores session 6's reference returns
+    continuation_prune_factor: float = 1.01
     #: iteration cap of the horizon probes (short horizons may be infeasible)
     probe_max_iterations: int = 150
     #: a probe stops once its cost exceeds J_ref + tol + probe_cost_margin |J_ref| after a
