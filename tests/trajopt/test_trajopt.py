@@ -345,7 +345,7 @@ def test_continuation_tolerances():
     cfg = TrajOptConfig(continuation_tol=1e-5, continuation_tol_early=1e-4)
     c = continuation_config(cfg)
     assert (c.solver.tol, c.solver.tol_early) == (1e-5, 1e-4) and cfg.solver.tol == 1e-7
-    assert c.prune_factor == 1.1 and cfg.prune_factor == 1.5
+    assert c.prune_factor == 1.01 and cfg.prune_factor == 1.5
     off = TrajOptConfig(continuation_tol=0, continuation_tol_early=0, continuation_prune_factor=0)
     assert continuation_config(off) == off
     with pytest.raises(esrl.ConfigError, match="continuation_tol"):
