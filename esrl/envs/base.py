@@ -145,6 +145,12 @@ class Env:
         """The same F as a sympy Matrix of sympy symbols ``x`` (n) and ``u`` (m)."""
         raise NotImplementedError
 
+    #: Optional: ``scalar_dynamics()`` -> (f, params) with f(*params, x_0.., u_0..) -> tuple of
+    #: the n derivatives, plain scalar arithmetic (numba-compilable) in exactly the operation
+    #: order of ``dynamics_t``. esrl.trajopt.kernels compiles RK4 rollouts from it (checked bit
+    #: for bit against ``integrate``). None: no compiled rollouts.
+    scalar_dynamics = None
+
     def integrate(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Raw RK4 over dt (``substeps`` steps), without wrapping or post-processing."""
         if np.ndim(x) == 1:  # a single state

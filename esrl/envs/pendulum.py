@@ -65,6 +65,10 @@ class Pendulum(Env):
         acc += self._k * ut[0]
         return out
 
+    def scalar_dynamics(self):
+        """``dynamics_t`` on scalars, the same operations in the same order (see Env)."""
+        return _pendulum_scalar, (self._a, self._d, self._k)
+
     def symbolic_dynamics(self, x, u):
         import sympy
 
@@ -80,3 +84,8 @@ class Pendulum(Env):
         c = self.config
         x = np.atleast_2d(x)
         return 0.5 * c.J * x[:, 1] ** 2 + c.m * c.g * c.l * np.cos(x[:, 0])
+
+
+def _pendulum_scalar(a, d, k, x0, x1, u0):
+    """Pendulum.dynamics_t of one state: (alpha', sin(alpha) a - d alpha' + k u)."""
+    return x1, (np.sin(x0) * a - d * x1) + k * u0

@@ -667,6 +667,9 @@ _ALL_LIVE = np.ones(1, dtype=bool)
 def _rollout(p: Problem, x0: np.ndarray, U: np.ndarray, live: np.ndarray | None) -> np.ndarray:
     if live is None:
         return p.rollout(x0, U)
+    rk = p.rollout_kernel()
+    if rk is not None:
+        return rk.rollout(x0, U, live)
     B, N = U.shape[:2]
     X = np.empty((B, N + 1, p.n))
     X[:, 0] = x0

@@ -428,3 +428,180 @@ def _build_forward(p):
     kns = {"step": step}
     exec(compile(code, "<esrl.trajopt.kernels forward>", "exec"), kns)  # generated above
     return nb.njit(cache=False)(kns["forward"])
+
+
+# --- open-loop and goal-LQR rollouts on the env's own RK4 -----------------------------------------
+_ROLLOUT_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _rk4_lines(n: int, m: int, substeps: int, indent: str) -> list[str]:
+    """``Env._integrate_t`` on scalars: state x{i} -> x{i} after ``substeps`` RK4 steps, with
+    f = the env's ``scalar_dynamics`` (params P) and the step sizes h05 = 0.5 h, h, h6 = h / 6
+    (the same operations in the same order as the numpy rows)."""
+    I = indent
+    xs = ", ".join(f"x{i}" for i in range(n))
+    us = ", ".join(f"u{a}" for a in range(m))
+    L = []
+    for _ in range(substeps):
+        L.append(f"{I}a_ = f(*P, {xs}, {us})")  # k1
+        L += [f"{I}acc{i} = a_[{i}]" for i in range(n)]
+        L += [f"{I}s{i} = acc{i} * h05 + x{i}" for i in range(n)]
+        L.append(f"{I}k_ = f(*P, {', '.join(f's{i}' for i in range(n))}, {us})")  # k2
+        L += [f"{I}s{i} = k_[{i}] * h05 + x{i}" for i in range(n)]
+        L += [f"{I}acc{i} = acc{i} + k_[{i}] * 2.0" for i in range(n)]
+        L.append(f"{I}k_ = f(*P, {', '.join(f's{i}' for i in range(n))}, {us})")  # k3
+        L += [f"{I}s{i} = k_[{i}] * h + x{i}" for i in range(n)]
+        L += [f"{I}acc{i} = acc{i} + k_[{i}] * 2.0" for i in range(n)]
+        L.append(f"{I}k_ = f(*P, {', '.join(f's{i}' for i in range(n))}, {us})")  # k4
+        L += [f"{I}acc{i} = acc{i} + k_[{i}]" for i in range(n)]
+        L += [f"{I}x{i} = acc{i} * h6 + x{i}" for i in range(n)]
+    return L
+
+
+_ROLLOUT_TEMPLATE = """
+def rollout(X, U, live, has_live, P, h05, h, h6):
+    B = U.shape[0]
+    N = U.shape[1]
+    for b in range(B):
+        for k in range(N):
+{load}
+{rk4}
+            if has_live and not live[b, k]:
+{hold}
+            else:
+{store}
+
+def lqr(X0, out, lens, K, ug, lo, hi, goal, wrap, P, h05, h, h6):
+    J = X0.shape[0]
+    N = out.shape[1]
+    for j in range(J):
+{load0}
+        for k in range(N):
+            if k >= lens[j]:
+{feedback}
+{uload}
+            if k < N - 1:
+{rk4b}
+"""
+
+
+def rollout_kernels(problem):
+    """(rollout, lqr) compiled on the env's ``scalar_dynamics`` (see ``Env``), or None: no
+    ``scalar_dynamics``, a ``post_step`` in the model, no ``dynamics_t`` RK4, or results that are
+    not bit-identical to ``Problem.rollout`` / ``starts.lqr_rollouts`` on fixed check problems.
+    ``rollout(X, U, live, has_live, ...)`` fills X[:, 1:] (X[:, 0] = x0); ``lqr(...)``: see
+    ``starts.lqr_rollouts``. Cached per env."""
+    p = problem
+    env = p.env
+    if numba_module() is None or getattr(env, "scalar_dynamics", None) is None or p._custom_post or not p._fast:
+        return None
+    try:
+        return _ROLLOUT_CACHE[env]
+    except KeyError:
+        pass
+    except TypeError:  # pragma: no cover
+        return None
+    kern = _build_rollouts(p)
+    try:
+        _ROLLOUT_CACHE[env] = kern
+    except TypeError:  # pragma: no cover
+        pass
+    return kern
+
+
+class _Rollouts:
+    def __init__(self, p, rollout, lqr, f, params):
+        self.rollout_k, self.lqr_k = rollout, lqr
+        self.P = tuple(float(v) for v in params)
+        h = p._h
+        self.h05, self.h, self.h6 = 0.5 * h, h, h / 6.0
+        self.n, self.m = p.n, p.m
+
+    def rollout(self, x0, U, live=None):
+        """``Problem.rollout`` (live None) / ``ilqr._rollout`` (live (B, N) bool)."""
+        U = np.ascontiguousarray(U, dtype=np.float64)
+        B, N = U.shape[:2]
+        X = np.empty((B, N + 1, self.n))
+        X[:, 0] = x0
+        lv = np.ones((1, 1), dtype=bool) if live is None else np.ascontiguousarray(live, dtype=bool)
+        self.rollout_k(X, U, lv, live is not None, self.P, self.h05, self.h, self.h6)
+        return X
+
+    def lqr(self, x0s, out, lens, K, ug, lo, hi, goal, wrap):
+        self.lqr_k(np.ascontiguousarray(x0s, dtype=np.float64), out, np.ascontiguousarray(lens, dtype=np.int64),
+                   np.ascontiguousarray(K, dtype=np.float64), ug, lo, hi, goal, wrap, self.P, self.h05, self.h, self.h6)
+
+
+def _build_rollouts(p):
+    nb = numba_module()
+    env = p.env
+    n, m = p.n, p.m
+    try:
+        f_py, params = env.scalar_dynamics()
+        f = nb.njit(cache=False)(f_py)
+    except Exception as e:  # noqa: BLE001
+        log.debug("trajopt kernels: no compiled rollouts for %s (%s)", type(env).__name__, e)
+        return None
+    I3, I4, I2 = " " * 12, " " * 16, " " * 8
+    sub = int(env.config.substeps)
+    load = "\n".join([f"{I3}x{i} = X[b, k, {i}]" for i in range(n)] + [f"{I3}u{a} = U[b, k, {a}]" for a in range(m)])
+    hold = "\n".join(f"{I4}X[b, k + 1, {i}] = X[b, k, {i}]" for i in range(n))
+    store = "\n".join(f"{I4}X[b, k + 1, {i}] = x{i}" for i in range(n))
+    load0 = "\n".join(f"{I2}x{i} = X0[j, {i}]" for i in range(n))
+    fb = []
+    for i in range(n):
+        fb.append(f"{I4}d{i} = x{i} - goal[{i}]")
+        fb.append(f"{I4}if wrap[{i}]:\n{I4}    d{i} = (d{i} + np.pi) % (2.0 * np.pi) - np.pi")
+    for a in range(m):
+        # (d[:, None, :] * K[None]).sum(axis=2): numpy's reduction of a contiguous row (the
+        # first term, then the rest summed from 0.0); checked against numpy below
+        rest = "".join(f" + d{i} * K[{a}, {i}]" for i in range(1, n))
+        fb.append(f"{I4}fb{a} = d0 * K[{a}, 0] + (0.0{rest})" if n > 1 else f"{I4}fb{a} = d0 * K[{a}, 0]")
+        fb.append(f"{I4}v{a} = ug[{a}] - fb{a}")
+        fb.append(f"{I4}if v{a} < lo[{a}]:\n{I4}    v{a} = lo[{a}]")
+        fb.append(f"{I4}if v{a} > hi[{a}]:\n{I4}    v{a} = hi[{a}]")
+        fb.append(f"{I4}out[j, k, {a}] = v{a}")
+    uload = "\n".join(f"{I3}u{a} = out[j, k, {a}]" for a in range(m))
+    code = _ROLLOUT_TEMPLATE.format(load=load, rk4="\n".join(_rk4_lines(n, m, sub, I3)), hold=hold, store=store,
+                                    load0=load0, feedback="\n".join(fb), uload=uload,
+                                    rk4b="\n".join(_rk4_lines(n, m, sub, I4)))
+    ns = {"f": f, "np": np}
+    try:
+        exec(compile(code, "<esrl.trajopt.kernels rollouts>", "exec"), ns)  # generated above
+        kern = _Rollouts(p, nb.njit(cache=False)(ns["rollout"]), nb.njit(cache=False)(ns["lqr"]), f, params)
+        if not _rollouts_match(p, kern):
+            log.debug("trajopt kernels: compiled rollouts of %s differ from numpy's; numpy is used",
+                      type(env).__name__)
+            return None
+    except Exception as e:  # noqa: BLE001
+        log.debug("trajopt kernels: no compiled rollouts for %s (%s)", type(env).__name__, e)
+        return None
+    return kern
+
+
+def _rollouts_match(p, kern) -> bool:
+    """The compiled rollouts against numpy's on fixed random problems (bit for bit)."""
+    from esrl.trajopt import starts as starts_mod
+
+    pts = check_points(p, M=16, seed=777)
+    x0 = np.ascontiguousarray(pts[:p.n].T)
+    rng = np.random.default_rng(778)
+    N = 40
+    U = rng.uniform(p.u_low, p.u_high, (len(x0), N, p.m))
+    X_np = np.empty((len(x0), N + 1, p.n))
+    X_np[:, 0] = x0
+    for k in range(N):
+        X_np[:, k + 1] = p.step(X_np[:, k], U[:, k])
+    if not np.array_equal(kern.rollout(x0, U), X_np, equal_nan=True):
+        return False
+    live = np.arange(N)[None, :] < rng.integers(1, N + 1, len(x0))[:, None]
+    Xl = np.empty_like(X_np)
+    Xl[:, 0] = x0
+    for k in range(N):
+        Xl[:, k + 1] = np.where(live[:, k, None], p.step(Xl[:, k], U[:, k]), Xl[:, k])
+    if not np.array_equal(kern.rollout(x0, U, live), Xl, equal_nan=True):
+        return False
+    Us = [U[j, :int(L)] for j, L in enumerate(rng.integers(0, N + 1, len(x0)))]
+    a = starts_mod.lqr_rollouts(p.env, p, x0, N, Us, kernel="numpy")
+    b = starts_mod.lqr_rollouts(p.env, p, x0, N, Us, kernel="numba", _kern=kern)
+    return bool(np.array_equal(a, b, equal_nan=True))

@@ -248,8 +248,18 @@ class Problem:
             x = np.ascontiguousarray(self._post(xt.T, x.T).T)
         return x
 
+    def rollout_kernel(self):
+        """The compiled rollouts of ``esrl.trajopt.kernels.rollout_kernels`` (bit-identical to the
+        numpy loops) or None (``kernel = numpy``, no numba, or the env has no scalar dynamics)."""
+        from esrl.trajopt import kernels
+
+        return kernels.rollout_kernels(self) if kernels.use_numba(self.kernel) else None
+
     def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Open-loop rollout: x0 (B, n), U (B, N, m) -> X (B, N+1, n)."""
+        rk = self.rollout_kernel()
+        if rk is not None:
+            return rk.rollout(x0, U)
         B, N = U.shape[:2]
         X = np.empty((B, N + 1, self.n))
         X[:, 0] = x0

@@ -156,12 +156,14 @@ def lqr_rollout(env, problem, x0: np.ndarray, N: int, U: np.ndarray | None = Non
                         None if U is None else [U])[0]
 
 
-def lqr_rollouts(env, problem, x0s: np.ndarray, N: int, Us=None) -> np.ndarray:
+def lqr_rollouts(env, problem, x0s: np.ndarray, N: int, Us=None, kernel: str | None = None,
+                 _kern=None) -> np.ndarray:
     """``lqr_rollout`` of several initial states at once: x0s (J, n), ``Us`` None or J arrays
     (N_j, m) of any lengths -> (J, N, m). One batched step per time step instead of one Python
     loop per state; every row gets exactly the numbers of its own ``lqr_rollout`` (the steps
     are row-wise, and the feedback is an explicit sum rather than a matmul, whose last bits
-    depend on the batch size)."""
+    depend on the batch size). ``kernel`` (default: the problem's): ``numba`` runs the compiled
+    loop of ``esrl.trajopt.kernels.rollout_kernels`` where it exists (the same numbers)."""
     x = np.array(np.atleast_2d(x0s), dtype=np.float64)
     J, m = len(x), problem.m
     Us = [np.zeros((0, m))] * J if Us is None else [np.asarray(U, dtype=np.float64)[:N] for U in Us]
@@ -171,6 +173,14 @@ def lqr_rollouts(env, problem, x0s: np.ndarray, N: int, Us=None) -> np.ndarray:
         out[j, :len(U)] = U
     K = goal_lqr_gain(env, problem)
     ug = np.clip(np.asarray(env.goal_action, dtype=np.float64), problem.u_low, problem.u_high)
+    from esrl.trajopt import kernels
+
+    kern = _kern
+    if kern is None and kernels.use_numba(getattr(problem, "kernel", "numpy") if kernel is None else kernel):
+        kern = kernels.rollout_kernels(problem)
+    if kern is not None and J and N:
+        kern.lqr(x, out, lens, K, ug, problem.u_low, problem.u_high, problem.goal, problem.wrap_mask)
+        return out
     for k in range(N):
         given = k < lens
         if not given.all():  # the LQR feedback where U has run out

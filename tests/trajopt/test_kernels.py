@@ -162,3 +162,26 @@ def test_compiled_derivatives_are_bit_identical():
     for f in ("A", "Bu", "c", "cx", "cu", "cxx", "cuu", "cux"):
         np.testing.assert_array_equal(getattr(da, f), getattr(db, f))
     assert np.abs(da.cxx).max() > 1 and np.abs(da.A[..., 0, 1]).max() > 0.01
+
+
+def test_compiled_rollouts_are_bit_identical():
+    from esrl.trajopt.ilqr import _rollout
+    from esrl.trajopt.starts import lqr_rollouts
+
+    env = pendulum()
+    pa, pb = Problem(env, 30, kernel="numpy"), Problem(env, 30, kernel="numba")
+    assert pa.rollout_kernel() is None and pb.rollout_kernel() is not None
+    rng = np.random.default_rng(21)
+    x0 = rng.uniform([-3.5, -25.0], [3.5, 25.0], (7, 2))
+    U = rng.uniform(-2.0, 2.0, (7, 30, 1))
+    np.testing.assert_array_equal(pa.rollout(x0, U), pb.rollout(x0, U))
+    live = np.arange(30)[None, :] < np.array([30, 1, 5, 29, 30, 12, 2])[:, None]
+    np.testing.assert_array_equal(_rollout(pa, x0, U, live), _rollout(pb, x0, U, live))
+    # goal-LQR continuations of given controls of every length (wrapped angle in the feedback)
+    Us = [U[j, :L] for j, L in enumerate([0, 3, 30, 17, 1, 0, 29])]
+    a = lqr_rollouts(env, pa, x0, 30, Us)
+    b = lqr_rollouts(env, pb, x0, 30, Us)
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a).max() == 2.0 and np.any((np.abs(a) < 1.9) & (np.abs(a) > 1e-3))  # clipped and unclipped feedback
+    # an env without scalar dynamics keeps the numpy loops
+    assert Problem(esrl.make("env", "magman"), 5, kernel="numba").rollout_kernel() is None
