@@ -93,11 +93,13 @@ class SolverConfig:
     convexify: bool = True
     #: projected-Newton iterations of the box QP (more than one action)
     qp_iterations: int = 30
-    #: per-step passes: ``auto`` (compiled numba kernels where they apply: one action and
-    #: n < MATMUL_STATES for the backward pass, a fused sympy step without ``post_step`` for the
-    #: forward pass; numpy elsewhere or without numba), ``numba`` (the same, an error without
-    #: numba), ``numpy`` (the numpy passes only). Same numbers bit for bit either way
-    #: (esrl.trajopt.kernels); an implementation choice, not a thesis setting
+    #: compiled numba kernels (esrl.trajopt.kernels): ``auto`` where they apply (the backward
+    #: pass with one action; the forward pass, the RK4 Jacobians and reward derivatives with a
+    #: fused sympy step and no ``post_step``; rollouts with ``env.scalar_dynamics``: in short the
+    #: pendulum), numpy elsewhere or without numba; ``numba`` the same plus the derivative
+    #: kernels of every env (an error without numba); ``numpy`` none. Same numbers bit for bit
+    #: either way; compiled once per process on first use (~6 s for the pendulum). An
+    #: implementation choice, not a thesis setting
     kernel: str = "auto"
 
     def __post_init__(self) -> None:

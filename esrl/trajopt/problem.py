@@ -181,12 +181,16 @@ class Problem:
     def row_kernels(self) -> dict:
         """{"jac", "grad", "hess"}: (RowKernel or None, output row indices) of the fused RK4
         Jacobians, the reward gradients and the reward Hessian (``esrl.trajopt.kernels``); all
-        None with ``kernel = numpy`` or without numba."""
+        None with ``kernel = numpy``, without numba, or with ``auto`` for an env without a
+        compiled forward pass."""
         if self._row_kernels is None:
             from esrl.trajopt import kernels
 
             out = {"jac": (None, None), "grad": (None, None), "hess": (None, None)}
-            if kernels.use_numba(self.kernel):
+            # auto: only for the small smooth systems whose forward pass is compiled (the
+            # pendulum), where the numpy call overhead dominates; elsewhere (magman, drone) the
+            # compilation (~2 s per process) would cost more than it saves. numba: always
+            if kernels.use_numba(self.kernel) and (self.kernel == "numba" or kernels.forward_kernel(self) is not None):
                 out = _row_kernels_of(self)
             self._row_kernels = out
         return self._row_kernels

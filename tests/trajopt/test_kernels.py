@@ -125,7 +125,9 @@ def test_kernel_config_and_fallbacks():
     assert kernels.use_numba("auto") and kernels.use_numba("numba") and not kernels.use_numba("numpy")
     assert kernels._scalar_source(len, "f") is None  # not sympy's generated code: no compiled step
     # a problem without the fused sympy step (the magman: post_step rail stops) keeps numpy
-    assert kernels.forward_kernel(Problem(esrl.make("env", "magman"), 5)) is None
+    mag = Problem(esrl.make("env", "magman"), 5)
+    assert kernels.forward_kernel(mag) is None
+    assert all(k is None for k, _ in mag.row_kernels().values())  # auto: no derivative kernels either
 
 
 def test_scalar_translation_evaluates_powers_as_numpy():
