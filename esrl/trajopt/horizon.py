@@ -90,6 +90,10 @@ class TrajOptConfig:
     #: 3.2e-9 relative; the swing-up's N = 68 multi-start needs 34 instead of 71 iterations, and
     #: 71 instead of 108 against 1.5). 1.1 restores session 6's reference returns
     continuation_prune_factor: float = 1.01
+    #: ``solver.stall_updates`` of those continuation solves (0: the solver's own): an infeasible
+    #: short horizon is given up after this many multiplier updates without progress at a high
+    #: penalty instead of raising rho to ``rho_max``
+    continuation_stall_updates: int = 2
     #: iteration cap of the horizon probes (short horizons may be infeasible)
     probe_max_iterations: int = 150
     #: a probe stops once its cost exceeds J_ref + tol + probe_cost_margin |J_ref| after a
@@ -144,6 +148,9 @@ class TrajOptConfig:
         if not (self.continuation_prune_factor == 0 or self.continuation_prune_factor >= 1):
             raise ConfigError(f"continuation_prune_factor = {self.continuation_prune_factor} is invalid: "
                               f"0 (prune_factor's own) or >= 1")
+        v = self.continuation_stall_updates
+        if isinstance(v, bool) or int(v) != v or v < 0:
+            raise ConfigError(f"continuation_stall_updates = {v} is invalid: an integer >= 0 (0: the solver's own)")
         if not (self.probe_cost_margin >= 0):
             raise ConfigError(f"probe_cost_margin = {self.probe_cost_margin} is invalid: must be >= 0")
         if not (self.prune_factor == 0 or self.prune_factor >= 1):
@@ -483,6 +490,8 @@ def continuation_config(cfg: TrajOptConfig) -> TrajOptConfig:
         kw["tol"] = max(cfg.solver.tol, cfg.continuation_tol)
     if cfg.continuation_tol_early > 0:
         kw["tol_early"] = max(cfg.solver.tol_early, cfg.continuation_tol_early)
+    if cfg.continuation_stall_updates > 0:
+        kw["stall_updates"] = cfg.continuation_stall_updates
     out = dataclasses.replace(cfg, solver=dataclasses.replace(cfg.solver, **kw)) if kw else cfg
     if cfg.continuation_prune_factor > 0:
         out = dataclasses.replace(out, prune_factor=cfg.continuation_prune_factor)

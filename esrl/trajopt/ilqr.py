@@ -89,6 +89,13 @@ class SolverConfig:
     #: an accepted line-search step shorter than this raises mu (0: off, every accepted step
     #: lowers mu)
     mu_small_step: float = 0.0
+    #: give up (``goal_not_reached`` / ``state_violation``) after this many consecutive
+    #: multiplier updates in which the violation fell by less than 1 % while the penalty rho was
+    #: at least 1000 x its initial value (0: off, the thesis-style run to ``max_outer`` /
+    #: ``rho_max``). Beyond the thesis; used by the reference-mode continuation solves
+    #: (``TrajOptConfig.continuation_stall_updates``), where an infeasible horizon otherwise
+    #: spends its last updates raising rho tenfold each without any change
+    stall_updates: int = 0
     #: project the stage-cost Hessian onto the PSD cone
     convexify: bool = True
     #: projected-Newton iterations of the box QP (more than one action)
@@ -103,6 +110,8 @@ class SolverConfig:
     kernel: str = "auto"
 
     def __post_init__(self) -> None:
+        if isinstance(self.stall_updates, bool) or int(self.stall_updates) != self.stall_updates or self.stall_updates < 0:
+            raise ConfigError(f"solver.stall_updates = {self.stall_updates} is invalid: an integer >= 0 (0: off)")
         for name in ("max_iterations", "max_inner", "max_outer", "qp_iterations", "box_margin_ramp"):
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or v < 1:
@@ -738,6 +747,8 @@ def solve(problem: Problem, x0: np.ndarray, U0: np.ndarray, cfg: SolverConfig | 
     inner = np.zeros(B, dtype=int)
     outer = np.zeros(B, dtype=int)
     prev_viol = np.full(B, np.inf)
+    rho0 = al.rho.copy()
+    stall = np.zeros(B, dtype=int)
     bad = ~np.isfinite(J)
     status[bad] = "nonfinite"
     alphas = cfg.alphas
@@ -844,6 +855,16 @@ def solve(problem: Problem, x0: np.ndarray, U0: np.ndarray, cfg: SolverConfig | 
                 al.lam[ui] = np.maximum(0.0, al.lam[ui] + rho[:, None, None] * g)
             grow = (viol > 0.25 * prev_viol[ui]) & (viol > 0.1 * min(cfg.goal_tol, cfg.box_tol))
             al.rho[ui] = np.where(grow, np.minimum(rho * cfg.rho_growth, cfg.rho_max), rho)
+            if cfg.stall_updates:
+                # no progress (violation down by less than 1 %) with the penalty already 1000x
+                # its initial value: the constraint cannot be met at this horizon
+                sat_u = sat[upd]
+                st_ = ~sat_u & (viol >= 0.99 * prev_viol[ui]) & (rho >= 1e3 * rho0[ui])
+                stall[ui] = np.where(st_, stall[ui] + 1, 0)
+                stop = stall[ui] >= cfg.stall_updates
+                if stop.any():
+                    status[ui[stop & (ge[upd] > cfg.goal_tol)]] = "goal_not_reached"
+                    status[ui[stop & (ge[upd] <= cfg.goal_tol)]] = "state_violation"
             prev_viol[ui] = viol
             outer[ui] += 1
             inner[ui] = 0

@@ -346,7 +346,8 @@ def test_continuation_tolerances():
     c = continuation_config(cfg)
     assert (c.solver.tol, c.solver.tol_early) == (1e-5, 1e-4) and cfg.solver.tol == 1e-7
     assert c.prune_factor == 1.01 and cfg.prune_factor == 1.5
-    off = TrajOptConfig(continuation_tol=0, continuation_tol_early=0, continuation_prune_factor=0)
+    off = TrajOptConfig(continuation_tol=0, continuation_tol_early=0, continuation_prune_factor=0,
+                        continuation_stall_updates=0)
     assert continuation_config(off) == off
     with pytest.raises(esrl.ConfigError, match="continuation_tol"):
         TrajOptConfig(continuation_tol=-1.0)
@@ -357,6 +358,35 @@ def test_continuation_tolerances():
     x0 = np.array([[np.pi, 0.0]])
     runs = [optimize(env, x0, TrajOptConfig(horizon_max=150, n_starts=6, horizon_search="none", **kw),
                      np.random.default_rng(0), search=False)[0]
-            for kw in ({}, dict(continuation_tol=0, continuation_tol_early=0, continuation_prune_factor=0))]
+            for kw in ({}, dict(continuation_tol=0, continuation_tol_early=0, continuation_prune_factor=0,
+                                continuation_stall_updates=0))]
     assert all(t.ok for t in runs)
     np.testing.assert_allclose(runs[0].cost, runs[1].cost, rtol=1e-6)
+
+
+def test_stall_updates_give_up_infeasible_horizons_early():
+    from esrl.trajopt.horizon import continuation_config
+
+    env = pendulum()
+    x0 = np.array([[np.pi, 0.0]] * 3)
+    rng = np.random.default_rng(0)
+    runs = {}
+    for N in (30, 68):  # from hanging: 30 steps cannot reach the top, 68 can
+        p = Problem(env, N)
+        U0 = initial_guesses(env, N, 3, ["zero", "lqr", "bang"], rng, problem=p, x0=x0[0])
+        runs[N] = [solve(p, x0, U0, SolverConfig(tol=1e-5, stall_updates=s)) for s in (0, 2)]
+    off, on = runs[30]
+    assert np.all(off.status == "goal_not_reached") and np.all(on.status == "goal_not_reached")
+    assert np.all(on.outer < off.outer) and np.all(on.iterations < off.iterations)
+    assert np.all(on.outer <= off.outer - 3)  # the last tenfold rho increases changed nothing
+    np.testing.assert_allclose(on.goal_error, off.goal_error, rtol=0.05)  # the same infeasible point
+    off, on = runs[68]
+    assert on.ok.any()
+    np.testing.assert_array_equal(on.status, off.status)
+    np.testing.assert_array_equal(on.cost, off.cost)  # feasible: never stalled, bit for bit
+    assert continuation_config(TrajOptConfig()).solver.stall_updates == 2
+    assert continuation_config(TrajOptConfig(continuation_stall_updates=0)).solver.stall_updates == 0
+    with pytest.raises(esrl.ConfigError, match="solver.stall_updates = -1 is invalid"):
+        SolverConfig(stall_updates=-1)
+    with pytest.raises(esrl.ConfigError, match="continuation_stall_updates = 1.5 is invalid"):
+        TrajOptConfig(continuation_stall_updates=1.5)
