@@ -20,9 +20,11 @@ around each solve, per state (median and mean over the 50, and the mean over its
 esrl: around ``optimize`` of all 50 states (starts, continuation in N, extension to N, retries,
 verification), divided by 50.
 
-Run:  python benchmarks/bench_trajopt.py [--n-states 50] [--horizon 150] [--seed 0]
+Run:  python benchmarks/bench_trajopt.py [--n-states 50] [--horizon 150] [--seed 0] [--kernel auto]
 (casadi is a benchmark-only dependency: pip install casadi). Figures are provisional on a shared
-machine: the load average is printed.
+machine: the load average is printed. ``--kernel numpy`` runs the numpy per-step passes instead of
+the compiled numba kernels (esrl.trajopt.kernels; the same numbers bit for bit); their one-off
+compilation is part of the warm-up and printed, like CasADi's build.
 
 Drone mode (no IPOPT): the sampler of Table 5.6 (env=drone, reward drone_ch5, dt 0.01, the
 learner and trajopt settings of conf/bench/table5_6/drone.yaml composed by Hydra, N_max = 300,
