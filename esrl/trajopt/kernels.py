@@ -1,26 +1,30 @@
-"""Compiled (numba) per-step kernels of the box-iLQR passes for small systems with one action.
+"""Compiled (numba) kernels of the box-iLQR solver for small systems (in practice: the pendulum).
 
 The backward and forward passes of ``esrl.trajopt.ilqr`` are Python loops over the N steps; on
 the numpy layout every step costs ~80 numpy calls (~0.2 ms whatever the batch size), so for the
-2-state pendulum the solver time is almost all call overhead. These kernels run the same
-recursions as compiled loops over (trajectory, step):
+2-state pendulum the solver time was almost all call overhead. Compiled here:
 
 * ``backward_m1``: the Riccati recursion of ``ilqr._backward`` for m = 1 (closed-form box QP);
 * ``forward_kernel(problem)``: the closed-loop line-search rollouts of ``ilqr._forward``, with the
-  env's fused RK4 step (the sympy expression of ``problem.fused_step``) compiled into the loop.
+  env's fused RK4 step (the sympy expression of ``problem.fused_step``) compiled into the loop;
+* ``row_kernel``: sympy's lambdify functions (RK4 Jacobians, reward gradients and Hessian of
+  ``Problem.derivatives``) evaluated point by point, their source rewritten by ``_scalar_source``
+  so that powers are evaluated as numpy evaluates them;
+* ``rollout_kernels(problem)``: ``Problem.rollout`` / ``ilqr._rollout`` / ``starts.lqr_rollouts``
+  on the env's RK4 (``Env._integrate_t``) from the env's optional ``scalar_dynamics``.
 
-Same numbers, bit for bit: every sum runs in the order numpy's ``add.reduce`` takes over a
-non-contiguous axis (first term, then each further one), every product, division, clip and
-comparison is the same IEEE operation (numba compiles without fast-math, so nothing is
-reassociated or fused), and NaN propagates as through ``np.maximum`` / ``np.minimum``. The
-compiled RK4 step is checked against the numpy one on fixed points when it is built; if any
-bit differs (a libm that differs from numpy's ufuncs, an integer power evaluated differently)
-the numpy step is used instead. ``tests/trajopt/test_kernels.py`` compares both passes with the
-numpy ones.
+Same numbers, bit for bit: every sum runs in the order numpy's ``add.reduce`` takes, every
+product, division, clip and comparison is the same IEEE operation (numba compiles without
+fast-math, so nothing is reassociated or fused), and NaN propagates as through ``np.maximum`` /
+``np.minimum``. Every compiled function that calls the C library (sin, cos, pow, ...) or
+reproduces a numpy loop is checked against its numpy version on fixed points when it is built;
+if any bit differs (a numpy built with other math routines) the numpy code is used instead.
+``tests/trajopt/test_kernels.py`` compares everything with the numpy paths.
 
 numba is a dependency of esrl (pyproject.toml); without it (or with ``solver.kernel = numpy``)
-the numpy passes run. Nothing is cached on disk (``cache=False``): the kernels are compiled once
-per process (about 1-2 s, on first use), so no file is written and none is loaded.
+the numpy code runs. Nothing is cached on disk (``cache=False``): the kernels are compiled once
+per process on first use (~6-8 CPU-s for the pendulum), so no file is written and none loaded.
+The compiled source is generated in this process (from sympy's lambdify output and templates).
 """
 from __future__ import annotations
 
