@@ -262,6 +262,11 @@ def _helpers(nb):
     return {"_np_square": _np_square, "_np_sqrt": _np_sqrt, "_np_pow": _np_pow}
 
 
+#: compiled code by its generated source (plus shapes): envs of the same configuration (a new
+#: env instance per run or test) share one compilation
+_BY_SOURCE: dict = {}
+
+
 def scalar_function(fun, name: str = "_scalar"):
     """``fun`` (sympy's lambdify code) compiled by numba as a scalar function returning a tuple,
     or None (another form, or an expression numba cannot compile)."""
@@ -269,14 +274,19 @@ def scalar_function(fun, name: str = "_scalar"):
     src = _scalar_source(fun, name) if nb is not None else None
     if src is None:
         return None
+    key = ("scalar", src)
+    if key in _BY_SOURCE:
+        return _BY_SOURCE[key]
     ns = dict(getattr(fun, "__globals__", {}))
     ns.update(_helpers(nb))
     try:
         exec(compile(src, f"<esrl.trajopt.kernels {name}>", "exec"), ns)  # sympy's generated code, rewritten
-        return nb.njit(cache=False)(ns[name])
+        f = nb.njit(cache=False)(ns[name])
     except Exception as e:  # noqa: BLE001 - numba cannot type it: the numpy function is used
         log.debug("trajopt kernels: %s not compiled (%s)", name, e)
-        return None
+        f = None
+    _BY_SOURCE[key] = f
+    return f
 
 
 _ROWS_TEMPLATE = """
@@ -305,17 +315,17 @@ class RowKernel:
         self._k(cols, out, idx)
 
 
-_ROW_CACHE: dict = {}
+_ROW_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 def row_kernel(fun, n_args: int, check_points: np.ndarray):
     """A ``RowKernel`` of ``fun`` (sympy's lambdify code, ``n_args`` arguments), if its values on
     ``check_points`` (n_args, M) are bit-identical to ``fun``'s own (numpy); else None. Cached
-    per function object."""
-    key = id(fun)
-    hit = _ROW_CACHE.get(key)
-    if hit is not None and hit[0] is fun:
-        return hit[1]
+    per function object (and compiled once per source text)."""
+    try:
+        return _ROW_CACHE[fun]
+    except KeyError:
+        pass
     kern = None
     f = scalar_function(fun)
     if f is not None:
@@ -326,7 +336,10 @@ def row_kernel(fun, n_args: int, check_points: np.ndarray):
             ref = np.empty((R, M))
             for i, r in enumerate(ref_rows):
                 ref[i] = r
-            kern = RowKernel(f, n_args, R)
+            key = ("rows", _scalar_source(fun, "_scalar"), n_args, R)
+            kern = _BY_SOURCE.get(key)
+            if kern is None:
+                kern = _BY_SOURCE[key] = RowKernel(f, n_args, R)
             got = np.full((R, M), np.nan)
             kern(np.ascontiguousarray(check_points, dtype=np.float64), got, np.arange(R))
             if not np.array_equal(got, ref, equal_nan=True):
@@ -335,7 +348,7 @@ def row_kernel(fun, n_args: int, check_points: np.ndarray):
         except Exception as e:  # noqa: BLE001
             log.debug("trajopt kernels: %s not compiled (%s)", fun, e)
             kern = None
-    _ROW_CACHE[key] = (fun, kern)
+    _ROW_CACHE[fun] = kern
     return kern
 
 
@@ -429,9 +442,12 @@ def _build_forward(p):
     for i in range(n):
         body.append(f"{I}    Xn[k + 1, {i}, r] = s[{i}]")
     code = _FORWARD_TEMPLATE.format(body="\n".join(body))
-    kns = {"step": step}
-    exec(compile(code, "<esrl.trajopt.kernels forward>", "exec"), kns)  # generated above
-    return nb.njit(cache=False)(kns["forward"])
+    key = ("forward", _scalar_source(p._fused, "_step"), code)
+    if key not in _BY_SOURCE:
+        kns = {"step": step}
+        exec(compile(code, "<esrl.trajopt.kernels forward>", "exec"), kns)  # generated above
+        _BY_SOURCE[key] = nb.njit(cache=False)(kns["forward"])
+    return _BY_SOURCE[key]
 
 
 # --- open-loop and goal-LQR rollouts on the env's own RK4 -----------------------------------------
@@ -542,7 +558,10 @@ def _build_rollouts(p):
     n, m = p.n, p.m
     try:
         f_py, params = env.scalar_dynamics()
-        f = nb.njit(cache=False)(f_py)
+        fkey = ("scalar_dynamics", f_py)
+        if fkey not in _BY_SOURCE:
+            _BY_SOURCE[fkey] = nb.njit(cache=False)(f_py)
+        f = _BY_SOURCE[fkey]
     except Exception as e:  # noqa: BLE001
         log.debug("trajopt kernels: no compiled rollouts for %s (%s)", type(env).__name__, e)
         return None
@@ -571,8 +590,11 @@ def _build_rollouts(p):
                                     rk4b="\n".join(_rk4_lines(n, m, sub, I4)))
     ns = {"f": f, "np": np}
     try:
-        exec(compile(code, "<esrl.trajopt.kernels rollouts>", "exec"), ns)  # generated above
-        kern = _Rollouts(p, nb.njit(cache=False)(ns["rollout"]), nb.njit(cache=False)(ns["lqr"]), f, params)
+        key = ("rollouts", f_py, code)
+        if key not in _BY_SOURCE:
+            exec(compile(code, "<esrl.trajopt.kernels rollouts>", "exec"), ns)  # generated above
+            _BY_SOURCE[key] = (nb.njit(cache=False)(ns["rollout"]), nb.njit(cache=False)(ns["lqr"]))
+        kern = _Rollouts(p, *_BY_SOURCE[key], f, params)
         if not _rollouts_match(p, kern):
             log.debug("trajopt kernels: compiled rollouts of %s differ from numpy's; numpy is used",
                       type(env).__name__)
