@@ -187,3 +187,13 @@ def test_compiled_rollouts_are_bit_identical():
     assert np.abs(a).max() == 2.0 and np.any((np.abs(a) < 1.9) & (np.abs(a) > 1e-3))  # clipped and unclipped feedback
     # an env without scalar dynamics keeps the numpy loops
     assert Problem(esrl.make("env", "magman"), 5, kernel="numba").rollout_kernel() is None
+
+
+def test_compiled_code_shared_by_envs_of_one_configuration():
+    a, b = Problem(pendulum(), 10), Problem(pendulum(), 10)
+    assert a.env is not b.env and a._fused is not b._fused  # separate sympy functions
+    assert kernels.forward_kernel(a) is kernels.forward_kernel(b)  # one compilation
+    ra, rb = a.row_kernels(), b.row_kernels()
+    assert all(ra[k][0] is rb[k][0] for k in ra)
+    other = Problem(esrl.make("env", "pendulum", dt=0.01, reward=CH5), 10)  # other constants
+    assert kernels.forward_kernel(other) is not None and kernels.forward_kernel(other) is not kernels.forward_kernel(a)
