@@ -90,16 +90,16 @@ def plan_rollout(ms: ModelStep, X0: np.ndarray, P: np.ndarray, L: np.ndarray, ja
     xs[0] = X0
     Jx = np.zeros((Hm, N, n, n)) if jacobians else None
     Ju = np.zeros((Hm, N, n, m)) if jacobians else None
+    Lmin = int(L.min())
     for k in range(Hm):
-        alive = L > k
-        if alive.all():
+        if k < Lmin:  # every row is alive at step k (the common case: one horizon for all rows)
             if jacobians:
                 xs[k + 1], Jx[k], Ju[k] = ms.step_jac(xs[k], P[:, k])
             else:
                 xs[k + 1] = ms.step(xs[k], P[:, k])
         else:
             xs[k + 1] = xs[k]
-            a = np.flatnonzero(alive)
+            a = np.flatnonzero(L > k)
             if jacobians:
                 xs[k + 1, a], Jx[k, a], Ju[k, a] = ms.step_jac(xs[k, a], P[a, k])
             else:
@@ -117,8 +117,9 @@ def plan_value(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: np.ndarray
     J = ms.reward(xp, uL, xL) + gamma * np.asarray(model.value(xL), dtype=np.float64).reshape(-1)
     if path_weight:
         R = _step_rewards(ms, xs, P, gradients=False)[0]
+        Lmin = int(L.min())
         for k in range(1, int(L.max())):  # the rewards of the steps before the last
-            a = L > k
+            a = slice(None) if k < Lmin else L > k
             J[a] += path_weight * R[k - 1, a]
     if penalty is not None:
         J -= np.sum(penalty.value(xs[1:]) * _alive(L, xs.shape[0] - 1), axis=0)
@@ -165,25 +166,32 @@ def plan_value_and_grad(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: n
         pen, dpen = penalty.value_and_grad(xs[1:])
         J -= np.sum(pen * alive, axis=0)
         dpen *= alive[:, :, None]
-    for k in range(int(L.max()), 0, -1):  # step k: x_k = f(x_{k-1}, u_k) with u_k = P[:, k - 1]
+    Lmin, Lmax = int(L.min()), int(L.max())
+    every = slice(None)  # rows selected by a mask that is all true: the same arithmetic, no copies
+    for k in range(Lmax, 0, -1):  # step k: x_k = f(x_{k-1}, u_k) with u_k = P[:, k - 1]
         if penalty is not None:
             lam -= dpen[k - 1]
-        end = L == k
-        mid = (L > k) if path_weight else None  # rows whose step k is before their last
-        if end.any():
+        # rows whose last step is k, and (with path_weight) rows whose step k is before their last
+        end = every if Lmin == Lmax == k else (L == k if Lmin <= k else None)
+        mid = (every if k < Lmin else (L > k if k < Lmax else None)) if path_weight else None
+        if end is not None and end is not every and not end.any():
+            end = None
+        if mid is not None and mid is not every and not mid.any():
+            mid = None
+        if end is not None:
             lam[end] += term[end]
-        if path_weight and mid.any():
+        if mid is not None:
             J[mid] += path_weight * Rs[k - 1, mid]
             lam[mid] += path_weight * AXN[k - 1, mid]
         G[:, k - 1] = np.einsum("bi,bij->bj", lam, Ju[k - 1])
-        if end.any():
+        if end is not None:
             G[end, k - 1] += drdu[end]
-        if path_weight and mid.any():
+        if mid is not None:
             G[mid, k - 1] += path_weight * AU[k - 1, mid]
         lam = np.einsum("bi,bij->bj", lam, Jx[k - 1])
-        if end.any():
+        if end is not None:
             lam[end] += drdx[end]
-        if path_weight and mid.any():
+        if mid is not None:
             lam[mid] += path_weight * AX[k - 1, mid]
     return J, G
 
