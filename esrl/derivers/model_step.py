@@ -15,6 +15,19 @@ For speed, F and its Jacobian [dF/dx, dF/du] are compiled from ``env.symbolic``'
 into *one* numpy function (``sympy.lambdify(cse=True)``), so common subexpressions (the drone's
 sines and cosines) are computed once per stage; the identically-zero entries are not compiled.
 
+Fused one-period functions (a speed path; the same model): for small systems (at most
+``FUSED_MAX_STATES`` states and a one-period step expression ``env.symbolic.step_expr(method)`` of
+at most ``FUSED_MAX_OPS`` operations after cse; decided from the expressions alone, so the choice is
+deterministic) the whole period -- the ``substeps`` Euler / RK4 steps with the stages substituted
+into F -- and its exact Jacobians (sympy derivatives of that composed expression) are compiled into
+one numpy function each (:func:`esrl.envs.symbolic.compile_stacked`: shared subexpressions once,
+the outputs as one matrix product). The pendulum's RK4 step with its Jacobians is then ~15 numpy
+calls on (B,) rows and one small matrix product instead of four F / Jacobian evaluations, their
+assembly and six batched 2 x 2 matrix products (session 7, B = 100: ``step_jac`` ~400 -> ~120 us
+at load 5). The values equal the stage-wise ones up to rounding (the composed expression's
+constants are folded, the sums taken in another order), so results agree to rounding, not bit
+for bit; ``ModelStep(env, method, fused=False)`` keeps the stage-wise path.
+
 Wrapping: the angles of the env's wrapped dims (``env.wrap_mask``) are wrapped into [-pi, pi) in
 the prediction, like ``env.step`` does; the derivative of the wrap is taken as 1 (it is 1
 everywhere except on the jump itself), so the Jacobians are unchanged by it.
@@ -40,6 +53,11 @@ import numpy as np
 from esrl.registry import ConfigError
 
 METHODS = ("euler", "rk4")
+#: the fused one-period functions (module docstring) are used up to this many states ...
+FUSED_MAX_STATES = 4
+#: ... and up to this many operations of the cse'd one-period step expression (the pendulum's RK4:
+#: 41, its Euler step 8; the magman's RK4 124, the double pendulum's 271: stage-wise is faster there)
+FUSED_MAX_OPS = 80
 
 
 def check_method(method: str, what: str = "model") -> str:
@@ -134,10 +152,51 @@ class _FJ:
         return F, J[:, :, :n].copy(), J[:, :, n:].copy()
 
 
+class _Fused:
+    """The one-period step x' = f(x, u) (``substeps`` Euler / RK4 steps, stages substituted) and
+    its exact Jacobians, compiled from the composed sympy expression into one numpy function each
+    (:func:`esrl.envs.symbolic.compile_stacked`: common subexpressions once, the outputs as one
+    matrix product).
+
+    ``step(X, U)`` -> (B, n) raw (unwrapped) next states; ``step_jac(X, U)`` -> (X' (B, n),
+    dX'/dX (B, n, n), dX'/dU (B, n, m)), views of one (n (1 + n + m), B) array.
+    """
+
+    def __init__(self, sym, method: str):
+        from esrl.envs.symbolic import compile_stacked
+
+        n, m = sym.n_states, sym.n_actions
+        self.n, self.m = n, m
+        f = sym.step_expr(method)
+        args = list(sym.x) + list(sym.u)
+        self._step = compile_stacked(args, list(f))
+        # row-major Jacobians after the n values
+        self._jac = compile_stacked(args, list(f) + list(f.jacobian(sym.x)) + list(f.jacobian(sym.u)))
+
+    @staticmethod
+    def ops(sym, method: str) -> int:
+        """Operations of the cse'd one-period step expression (the selection criterion)."""
+        import sympy
+
+        subs, red = sympy.cse(list(sym.step_expr(method)))
+        return int(sum(sympy.count_ops(e) for _, e in subs) + sum(sympy.count_ops(e) for e in red))
+
+    def step(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        return self._step(*X.T, *U.T).T
+
+    def step_jac(self, X: np.ndarray, U: np.ndarray):
+        B, n, m = X.shape[0], self.n, self.m
+        out = self._jac(*X.T, *U.T)
+        return out[:n].T, out[n:n + n * n].T.reshape(B, n, n), out[n + n * n:].T.reshape(B, n, m)
+
+
 class ModelStep:
     """x' = f^s(x, u) by ``"euler"`` or ``"rk4"`` from ``env.symbolic``, with exact Jacobians."""
 
-    def __init__(self, env, method: str = "euler"):
+    def __init__(self, env, method: str = "euler", fused: bool | None = None):
+        """``fused``: use the fused one-period functions (module docstring); None (default) = where
+        the system is small enough (``FUSED_MAX_STATES``, ``FUSED_MAX_OPS``), False = never (the
+        stage-wise path), True = always."""
         self.env = env
         self.method = check_method(method)
         self.sym = require_symbolic(env, f"the {method} prediction model")
@@ -149,6 +208,9 @@ class ModelStep:
         self._wrap_idx = np.flatnonzero(mask)
         self._eye = np.eye(self.n)
         self._fj = _FJ(self.sym)
+        if fused is None:
+            fused = self.n <= FUSED_MAX_STATES and _Fused.ops(self.sym, self.method) <= FUSED_MAX_OPS
+        self._fused = _Fused(self.sym, self.method) if fused else None
         rf = getattr(env, "reward_fn", None)
         self._reward_grad = rf.gradients if rf is not None and hasattr(rf, "gradients") else self.sym.reward_gradients
         #: x' = c(x) + dx'/du(x) u exactly (see :meth:`affine_parts`): one forward Euler step of
@@ -170,6 +232,8 @@ class ModelStep:
         """Predicted next states (B, n), wrapped dims wrapped."""
         X = np.atleast_2d(np.asarray(X, dtype=np.float64))
         U = np.atleast_2d(np.asarray(U, dtype=np.float64))
+        if self._fused is not None:
+            return self._wrap(self._fused.step(X, U))
         Xn = np.array(self.sym.step(X, U, self.method), dtype=np.float64)
         return self._wrap(Xn)
 
@@ -177,6 +241,9 @@ class ModelStep:
         """(X_next (B, n), dX_next/dX (B, n, n), dX_next/dU (B, n, m)); exact, wrap has derivative 1."""
         X = np.atleast_2d(np.asarray(X, dtype=np.float64))
         U = np.atleast_2d(np.asarray(U, dtype=np.float64))
+        if self._fused is not None:
+            Xn, Jx, Ju = self._fused.step_jac(X, U)
+            return self._wrap(Xn), Jx, Ju
         B, n = X.shape[0], self.n
         h = self.h
         eye = self._eye

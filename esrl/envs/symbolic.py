@@ -23,6 +23,7 @@ from typing import Any, Sequence
 
 import numpy as np
 import sympy
+from sympy.printing.numpy import NumPyPrinter
 
 
 class wrap_angle(sympy.Function):
@@ -84,6 +85,77 @@ class Batched:
             for i, v in zip(self.nonzero, vals):
                 out[i] = v  # broadcasts constants (lambdify returns plain numbers for them)
         return np.ascontiguousarray(out.T).reshape((B,) + self.shape)
+
+
+class _ExactPrinter(NumPyPrinter):
+    """NumPy code printer with round-trip floats (``repr``), fully qualified ``numpy.`` names."""
+
+    def _print_Float(self, expr):
+        f = float(expr)
+        if np.isfinite(f):
+            return repr(f)
+        return "numpy.nan" if np.isnan(f) else ("" if f > 0 else "-") + "numpy.inf"
+
+
+def compile_stacked(args: Sequence[sympy.Symbol], exprs: Sequence[Any]):
+    """``f(*cols) -> (len(exprs), B)`` float64: the expressions compiled into one numpy function
+    whose outputs are computed as *one* matrix product.
+
+    The common subexpressions are computed first (``sympy.cse``); every (reduced) output is then a
+    linear combination c_0 + sum_t c_t T_t of non-constant terms T_t (``as_coefficients_dict``),
+    so the outputs are ``C @ stack(T) + c_0`` with the coefficient matrix C built here: one
+    stacking and one matrix product instead of two numpy calls per term. Equal to ``lambdify``
+    of the same expressions up to rounding (the sums are taken in another order; floats are
+    printed exactly). Each column argument is a (B,) array; the generated source is built here
+    from the given expressions only (no user text is executed).
+    """
+    exprs = [sympy.sympify(e) for e in exprs]
+    args = list(args)
+    names = {str(a) for a in args}
+    if any(not str(a).isidentifier() for a in args) or len(names) != len(args):
+        raise ValueError(f"compile_stacked: argument symbols must have distinct identifier names, got {args}")
+    prefix = "_t"
+    while any(n.startswith(prefix) for n in names):
+        prefix = "_" + prefix
+    subs, red = sympy.cse(exprs, symbols=sympy.numbered_symbols(prefix))
+    terms: list[Any] = []
+    index: dict[Any, int] = {}
+    rows = []
+    for e in red:
+        row = {}
+        for t, c in e.as_coefficients_dict().items():
+            if t == 1:
+                row[None] = row.get(None, 0.0) + float(c)
+                continue
+            if t not in index:
+                index[t] = len(terms)
+                terms.append(t)
+            row[index[t]] = row.get(index[t], 0.0) + float(c)
+        rows.append(row)
+    C = np.zeros((len(exprs), len(terms)))
+    c0 = np.zeros((len(exprs), 1))
+    for i, row in enumerate(rows):
+        for j, c in row.items():
+            if j is None:
+                c0[i, 0] = c
+            else:
+                C[i, j] = c
+    pr = _ExactPrinter({"fully_qualified_modules": True, "inline": True, "allow_unknown_functions": True,
+                        "user_functions": {}})
+    argnames = [str(a) for a in args]
+    lines = [f"def _stacked({', '.join(argnames)}):"]
+    for sym, e in subs:
+        lines.append(f"    {sym} = {pr.doprint(e)}")
+    if terms:
+        lines.append(f"    return _C @ numpy.array([{', '.join(pr.doprint(t) for t in terms)}]) + _c0")
+    else:
+        lines.append(f"    return numpy.repeat(_c0, len({argnames[0]}), axis=1)" if argnames else "    return _c0.copy()")
+    src = "\n".join(lines) + "\n"
+    ns = {"numpy": np, "_C": C, "_c0": c0}
+    exec(compile(src, "<esrl.compile_stacked>", "exec"), ns)  # noqa: S102 - source generated above
+    fn = ns["_stacked"]
+    fn.source = src
+    return fn
 
 
 def _cols(*arrays: np.ndarray) -> list[np.ndarray]:
