@@ -25,6 +25,9 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=None, help="default: eval.t_sim / dt")
     ap.add_argument("--profile", default=None)
     ap.add_argument("--save", default=None)
+    ap.add_argument("--reference", default=None,
+                    help="a run's metrics.json: O_t from its returns and optimality (R_o = O R / 100), and "
+                         "the per-state return differences to that run")
     ap.add_argument("--no-fused", action="store_true", help="the stage-wise prediction model (ModelStep fused=False)")
     ap.add_argument("overrides", nargs="*")
     args = ap.parse_args()
@@ -69,11 +72,24 @@ def main() -> None:
 
     m = summarize(p.env, sim.states, sim.rewards, runtimes=sim.runtimes, window=p.eval.success_steps,
                   band=p.eval.success_band)
-    agg = m.get("aggregate", {})
+    agg = m["aggregate"]
     print(f"wall {wall:.2f} s, cpu {cpu:.2f} s, load after {os.getloadavg()}")
-    print(f"sum R {R.sum():.12g}, median R {np.median(R):.6f}, S {agg.get('success_rate')}")
+    print(f"sum R {R.sum():.12g}, median R {np.median(R):.6f}, S {agg['success_percent']} %")
     if args.save:
         np.save(args.save, sim.rewards)
+    if args.reference:
+        import json
+
+        with open(args.reference) as fh:
+            per = json.load(fh)["per_trajectory"]
+        R_ref = np.array(per["return"], dtype=np.float64)
+        R_opt = R_ref * np.array(per["optimality_percent"], dtype=np.float64) / 100.0  # O = R_o / R
+        from esrl.evaluation.metrics import optimality
+
+        O = optimality(R, R_opt)
+        print(f"median O {np.nanmedian(O):.4f} %, mean O {np.nanmean(O):.4f} %; vs the reference run: "
+              f"{int(np.sum(R != R_ref))} of {len(R)} returns differ, max |dR| {np.abs(R - R_ref).max():.3g}, "
+              f"median R there {np.median(R_ref):.6f}")
 
 
 if __name__ == "__main__":

@@ -97,16 +97,19 @@ class _ExactPrinter(NumPyPrinter):
         return "numpy.nan" if np.isnan(f) else ("" if f > 0 else "-") + "numpy.inf"
 
 
-def compile_stacked(args: Sequence[sympy.Symbol], exprs: Sequence[Any]):
+def compile_stacked(args: Sequence[sympy.Symbol], exprs: Sequence[Any], printer: type | None = None):
     """``f(*cols) -> (len(exprs), B)`` float64: the expressions compiled into one numpy function
     whose outputs are computed as *one* matrix product.
 
     The common subexpressions are computed first (``sympy.cse``); every (reduced) output is then a
     linear combination c_0 + sum_t c_t T_t of non-constant terms T_t (``as_coefficients_dict``),
     so the outputs are ``C @ stack(T) + c_0`` with the coefficient matrix C built here: one
-    stacking and one matrix product instead of two numpy calls per term. Equal to ``lambdify``
+    stacking and one matrix product instead of two numpy calls per term. When a term is not
+    finite, each output is summed from its own terms instead (so an inf term gives nan only
+    where it occurs, as with ``lambdify``, not through 0 * inf in the product). Equal to ``lambdify``
     of the same expressions up to rounding (the sums are taken in another order; floats are
-    printed exactly). Each column argument is a (B,) array; the generated source is built here
+    printed exactly; ``printer``: a NumPyPrinter subclass to print with, default round-trip floats).
+    Each column argument is a (B,) array; the generated source is built here
     from the given expressions only (no user text is executed).
     """
     exprs = [sympy.sympify(e) for e in exprs]
@@ -140,18 +143,34 @@ def compile_stacked(args: Sequence[sympy.Symbol], exprs: Sequence[Any]):
                 c0[i, 0] = c
             else:
                 C[i, j] = c
-    pr = _ExactPrinter({"fully_qualified_modules": True, "inline": True, "allow_unknown_functions": True,
+    pr = (printer or _ExactPrinter)({"fully_qualified_modules": True, "inline": True, "allow_unknown_functions": True,
                         "user_functions": {}})
     argnames = [str(a) for a in args]
     lines = [f"def _stacked({', '.join(argnames)}):"]
     for sym, e in subs:
         lines.append(f"    {sym} = {pr.doprint(e)}")
     if terms:
-        lines.append(f"    return _C @ numpy.array([{', '.join(pr.doprint(t) for t in terms)}]) + _c0")
+        # a non-finite term must not reach the outputs that do not contain it (0 * inf = nan in the
+        # product): then each output is summed from its own terms only
+        lines.append(f"    _T = numpy.array([{', '.join(pr.doprint(t) for t in terms)}])")
+        lines.append("    if _isfinite(_T).all():")
+        lines.append("        return _C @ _T + _c0")
+        lines.append("    return _own_terms(_T)")
     else:
         lines.append(f"    return numpy.repeat(_c0, len({argnames[0]}), axis=1)" if argnames else "    return _c0.copy()")
     src = "\n".join(lines) + "\n"
-    ns = {"numpy": np, "_C": C, "_c0": c0}
+    own = [(c0[i, 0], [(j, C[i, j]) for j in np.flatnonzero(C[i])]) for i in range(len(exprs))]
+
+    def _own_terms(T):
+        out = np.empty((len(own), T.shape[1]))
+        for i, (a, row) in enumerate(own):
+            acc = np.full(T.shape[1], a)
+            for j, c in row:
+                acc += c * T[j]
+            out[i] = acc
+        return out
+
+    ns = {"numpy": np, "_C": C, "_c0": c0, "_isfinite": np.isfinite, "_own_terms": _own_terms}
     exec(compile(src, "<esrl.compile_stacked>", "exec"), ns)  # noqa: S102 - source generated above
     fn = ns["_stacked"]
     fn.source = src

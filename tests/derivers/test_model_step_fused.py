@@ -110,3 +110,13 @@ def test_compile_stacked_hand_values():
     np.testing.assert_allclose(h(np.array([1.0]), np.array([2.0])), [[3 * np.sin(1.0)], [1.0]], rtol=1e-15)
     with pytest.raises(ValueError, match="distinct identifier"):
         compile_stacked([x, sympy.Symbol("x", real=True)], [x])
+
+
+def test_compile_stacked_non_finite_terms_stay_in_their_outputs():
+    x, y = sympy.symbols("x y", real=True)
+    f = compile_stacked([x, y], [2 * x + 1, 1 / y, x * y + 3 * x])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = f(np.array([1.0, 2.0]), np.array([0.0, 4.0]))
+    np.testing.assert_allclose(out[0], [3.0, 5.0], rtol=1e-15)
+    assert out[1, 0] == np.inf and out[1, 1] == 0.25
+    np.testing.assert_allclose(out[2], [3.0, 14.0], rtol=1e-15)

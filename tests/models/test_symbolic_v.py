@@ -258,3 +258,17 @@ def test_pickle_drops_compiled_functions():
     v = m.value(X)
     m2 = pickle.loads(pickle.dumps(m))
     np.testing.assert_array_equal(m2.value(X), v)
+
+
+def test_value_and_grad_non_finite_gradient_stays_in_the_gradient():
+    """V = 2 sqrt|x0| + x1 at x0 = 0: the gradient's x0 entry is not finite there (a kink), V and
+    the x1 entry are exact (the stacked outputs must not mix a non-finite term into them)."""
+    g = ExpressionGraph([("var", 0), ("var", 1), ("sqrt_abs", (0,))], (2, 1), 2)
+    m = SymbolicV(g, [0.5, 2.0, 1.0])
+    X = np.array([[0.0, 3.0], [4.0, -1.0]])
+    v, G = m.value_and_grad(X)
+    np.testing.assert_allclose(v, [3.5, 0.5 + 4.0 - 1.0], rtol=1e-15)
+    np.testing.assert_array_equal(G[:, 1], [1.0, 1.0])
+    assert not np.isfinite(G[0, 0])
+    np.testing.assert_allclose(G[1, 0], 0.5, rtol=1e-15)  # d/dx 2 sqrt(x) = 1 / sqrt(x)
+    np.testing.assert_allclose(m.value(X), v, rtol=1e-15)
