@@ -5,11 +5,9 @@
 :class:`~esrl.models.base.VModel` with capabilities ``{"value", "grad", "symbolic"}``.
 
 Evaluation
-    ``value`` and ``grad`` are compiled once, lazily, from the sympy form of V and of its
-    gradient list (sympy differentiates; common sub-expressions are computed once per call):
-    ``grad`` with ``sympy.lambdify(..., cse=True)``, ``value`` and ``value_and_grad`` (the
-    derivers' hot path) with :func:`esrl.envs.symbolic.compile_stacked` (the same cse, the outputs
-    as one matrix product; equal to lambdify's up to rounding). Both always return full arrays -- (B,) and
+    ``value`` and ``grad`` are compiled once, lazily, with ``sympy.lambdify(..., cse=True)``
+    from the sympy form of V and of its gradient list (sympy differentiates; common
+    sub-expressions are computed once per call). Both always return full arrays -- (B,) and
     (B, n) -- even where an entry is a constant. :meth:`value_and_grad` returns both from one
     compiled function (V and the gradient share their sub-expressions: the derivers' objective
     evaluations use it). Floating-point warnings are suppressed. The
@@ -198,14 +196,9 @@ class SymbolicV(VModel):
         key = "fn_" + which
         if key not in self._cache:
             args, v = self._safe()
-            if which == "grad":
-                self._cache[key] = sp.lambdify(args, self._grad_exprs(), modules="numpy", cse=True,
-                                               printer=_lambdify_printer(), dummify=False)
-            else:  # the derivers' hot path: the outputs as one matrix product (rows: V, then grad V)
-                from esrl.envs.symbolic import compile_stacked
-
-                target = [v] if which == "value" else [v, *self._grad_exprs()]
-                self._cache[key] = compile_stacked(args, target, printer=_Printer)
+            target = {"value": v, "grad": self._grad_exprs(), "value_grad": [v, *self._grad_exprs()]}[which]
+            self._cache[key] = sp.lambdify(args, target, modules="numpy", cse=True,
+                                           printer=_lambdify_printer(), dummify=False)
         return self._cache[key]
 
     def _states(self, x):
@@ -231,7 +224,7 @@ class SymbolicV(VModel):
     def value(self, x: np.ndarray) -> np.ndarray:
         """V at states (B, n) -> (B,); a single state (n,) -> a 0-d value."""
         X, single = self._states(x)
-        out = self._run("value", X)[0]
+        out = np.array(np.broadcast_to(np.asarray(self._run("value", X), dtype=np.float64), (X.shape[0],)))
         return out[0] if single else out
 
     def grad(self, x: np.ndarray) -> np.ndarray:
@@ -248,8 +241,8 @@ class SymbolicV(VModel):
         X, single = self._states(x)
         B = X.shape[0]
         out = self._run("value_grad", X)
-        v = out[0]
-        G = out[1:].T.copy()
+        v = np.array(np.broadcast_to(np.asarray(out[0], dtype=np.float64), (B,)))
+        G = self._gradient_matrix(out[1:], B)
         return (v[0], G[0]) if single else (v, G)
 
     def features(self, x: np.ndarray) -> np.ndarray:
