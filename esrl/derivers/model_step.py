@@ -158,15 +158,17 @@ class _Fused:
     (:func:`esrl.envs.symbolic.compile_stacked`: common subexpressions once, the outputs as one
     matrix product).
 
-    ``step(X, U)`` -> (B, n) raw (unwrapped) next states; ``step_jac(X, U)`` -> (X' (B, n),
-    dX'/dX (B, n, n), dX'/dU (B, n, m)), views of one (n (1 + n + m), B) array.
+    ``step(X, U)`` -> (B, n) next states, the dims ``wrap_idx`` wrapped into [-pi, pi) (as
+    :meth:`ModelStep._wrap`); ``step_jac(X, U)`` -> (X' (B, n), dX'/dX (B, n, n), dX'/dU (B, n, m)),
+    views of one (n (1 + n + m), B) array.
     """
 
-    def __init__(self, sym, method: str):
+    def __init__(self, sym, method: str, wrap_idx=()):
         from esrl.envs.symbolic import compile_stacked
 
         n, m = sym.n_states, sym.n_actions
         self.n, self.m = n, m
+        self.wrap_idx = [int(i) for i in wrap_idx]
         f = sym.step_expr(method)
         args = list(sym.x) + list(sym.u)
         self._step = compile_stacked(args, list(f))
@@ -181,12 +183,23 @@ class _Fused:
         subs, red = sympy.cse(list(sym.step_expr(method)))
         return int(sum(sympy.count_ops(e) for _, e in subs) + sum(sympy.count_ops(e) for e in red))
 
+    def _wrap_rows(self, out: np.ndarray) -> None:
+        """Wrap the wrapped dims' rows of ``out`` in place, as ``ModelStep._wrap`` (the same
+        operations, on contiguous rows)."""
+        for i in self.wrap_idx:
+            out[i] = (out[i] + np.pi) % (2.0 * np.pi) - np.pi
+
     def step(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
-        return self._step(*X.T, *U.T).T
+        """Next states (B, n), wrapped dims wrapped."""
+        out = self._step(*X.T, *U.T)
+        self._wrap_rows(out)
+        return out.T
 
     def step_jac(self, X: np.ndarray, U: np.ndarray):
+        """(next states (B, n) wrapped, dX'/dX (B, n, n), dX'/dU (B, n, m))."""
         B, n, m = X.shape[0], self.n, self.m
         out = self._jac(*X.T, *U.T)
+        self._wrap_rows(out)
         return out[:n].T, out[n:n + n * n].T.reshape(B, n, n), out[n + n * n:].T.reshape(B, n, m)
 
 
@@ -210,7 +223,7 @@ class ModelStep:
         self._fj = _FJ(self.sym)
         if fused is None:
             fused = self.n <= FUSED_MAX_STATES and _Fused.ops(self.sym, self.method) <= FUSED_MAX_OPS
-        self._fused = _Fused(self.sym, self.method) if fused else None
+        self._fused = _Fused(self.sym, self.method, self._wrap_idx) if fused else None
         rf = getattr(env, "reward_fn", None)
         self._reward_grad = rf.gradients if rf is not None and hasattr(rf, "gradients") else self.sym.reward_gradients
         #: x' = c(x) + dx'/du(x) u exactly (see :meth:`affine_parts`): one forward Euler step of
@@ -233,7 +246,7 @@ class ModelStep:
         X = np.atleast_2d(np.asarray(X, dtype=np.float64))
         U = np.atleast_2d(np.asarray(U, dtype=np.float64))
         if self._fused is not None:
-            return self._wrap(self._fused.step(X, U))
+            return self._fused.step(X, U)
         Xn = np.array(self.sym.step(X, U, self.method), dtype=np.float64)
         return self._wrap(Xn)
 
@@ -242,8 +255,7 @@ class ModelStep:
         X = np.atleast_2d(np.asarray(X, dtype=np.float64))
         U = np.atleast_2d(np.asarray(U, dtype=np.float64))
         if self._fused is not None:
-            Xn, Jx, Ju = self._fused.step_jac(X, U)
-            return self._wrap(Xn), Jx, Ju
+            return self._fused.step_jac(X, U)
         B, n = X.shape[0], self.n
         h = self.h
         eye = self._eye
