@@ -28,6 +28,7 @@ def main() -> None:
     ap.add_argument("--reference", default=None,
                     help="a run's metrics.json: O_t from its returns and optimality (R_o = O R / 100), and "
                          "the per-state return differences to that run")
+    ap.add_argument("--warm", action="store_true", help="compile V (value, value_and_grad) before timing")
     ap.add_argument("--no-fused", action="store_true", help="the stage-wise prediction model (ModelStep fused=False)")
     ap.add_argument("overrides", nargs="*")
     args = ap.parse_args()
@@ -55,6 +56,9 @@ def main() -> None:
     n_steps = args.steps or p.n_steps
     print(f"H = {p.deriver.config.horizon}, model {p.deriver.config.model}, {len(p.x0)} states x {n_steps} steps; "
           f"load before {os.getloadavg()}")
+    if args.warm:
+        model.value(p.x0)
+        model.value_and_grad(p.x0)
     prof = None
     if args.profile:
         import cProfile

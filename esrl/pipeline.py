@@ -116,7 +116,7 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
     timings: dict[str, float] = {}
 
     log.info("learning V with learner=%s on env=%s", p.learner.plugin_name, p.env.plugin_name)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     learner_seed = seed if cfg.get("learner_seed") is None else int(cfg.learner_seed)
     learner_key = {k: v for k, v in _plain(cfg.learner).items() if k not in p.learner.cache_key_excludes}
     learn_cache = _stage_cache_path(cfg, "learn", {"env": _plain(cfg.env), "learner": learner_key},
@@ -129,6 +129,7 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
         if learn_cache:
             _store_cached_dataset(learn_cache, learned)
     timings["learn_s"] = time.perf_counter() - t0
+    timings["learn_cpu_s"] = time.process_time() - c0
     model = learned.model
     if cfg.output.save_model and hasattr(model, "save"):
         model.save(job_dir / model_filename(model))
@@ -136,6 +137,7 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
     if dataset is not None and hasattr(dataset, "save"):
         dataset.save(job_dir / "dataset.npz")  # the optimal transitions, kept even if a later stage fails
     if p.regressor is not None:
+        c0 = time.process_time()
         # (fits annotated by their fitter, e.g. proxy coverage, are not cached)
         cache = None if hasattr(p.fitter, "annotate") else _model_cache_path(cfg)
         cached = _load_cached_model(cache) if cache else None
@@ -152,6 +154,8 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
             model, timings["regress_s"], sr_info = fit_symbolic(p, model, seed, job_dir, cfg.output.save_model)
             if cache:
                 _store_cached_model(cache, model, sr_info)
+        # process CPU of the whole stage (the fit and the post-fit diagnostics; regress_s is the fit's wall time)
+        timings["regress_cpu_s"] = time.process_time() - c0
 
     horizon = (sr_info or {}).get("horizon") if p.regressor is not None else None
     if horizon is not None and getattr(p.deriver.config, "horizon_from_model", False):
@@ -172,7 +176,7 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
     n_batches = -(-len(p.x0) // p.eval.batch_size)
     bar = Progress(total=p.n_steps * n_batches, desc="simulate", logger=log, unit="step",
                    interactive=cfg.output.progress_bar)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         sim = simulate(p.env, p.deriver, p.x0, p.n_steps, writer=writer, value_fn=model.value,
                        batch_size=p.eval.batch_size, progress=bar)
@@ -180,12 +184,13 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
         if writer is not None:
             writer.close()
     timings["simulate_s"] = time.perf_counter() - t0
+    timings["simulate_cpu_s"] = time.process_time() - c0
 
     reference = None
     if p.eval.optimality:
         from esrl.trajopt.sampler import reference_returns
 
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         log.info("optimality: trajectory optimisation from %d initial states", len(p.x0))
         ref_cfg = p.learner.trajopt_config(p.env) if hasattr(p.learner, "trajopt_config") else None
         # seeded by the evaluation states, not the model: every model of a table is compared with
@@ -202,6 +207,7 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
             if ref_cache:
                 _store_cached_reference(ref_cache, reference, statuses)
         timings["reference_s"] = time.perf_counter() - t0
+        timings["reference_cpu_s"] = time.process_time() - c0
         failed = [s for s in statuses if s != "ok"]
         if failed:
             log.warning("optimality: %d reference optimisations failed (%s); their O_t is NaN",
