@@ -15,7 +15,8 @@ For speed, F and its Jacobian [dF/dx, dF/du] are compiled from ``env.symbolic``'
 into *one* numpy function (``sympy.lambdify(cse=True)``), so common subexpressions (the drone's
 sines and cosines) are computed once per stage; the identically-zero entries are not compiled.
 
-Fused one-period functions (a speed path; the same model): for small systems (at most
+Fused one-period functions (a speed path; the same model): for RK4 (``FUSED_METHODS``) on small
+systems (at most
 ``FUSED_MAX_STATES`` states and a one-period step expression ``env.symbolic.step_expr(method)`` of
 at most ``FUSED_MAX_OPS`` operations after cse; decided from the expressions alone, so the choice is
 deterministic) the whole period -- the ``substeps`` Euler / RK4 steps with the stages substituted
@@ -53,7 +54,12 @@ import numpy as np
 from esrl.registry import ConfigError
 
 METHODS = ("euler", "rk4")
-#: the fused one-period functions (module docstring) are used up to this many states ...
+#: the methods the fused one-period functions (module docstring) are used for by default: RK4 only.
+#: Euler's stage-wise path is one F / Jacobian evaluation already (fused: ~30 % faster step_jac on
+#: the pendulum and the magman, session 7); it stays stage-wise so that every Euler result (the
+#: thesis' setting, Table 5.5) is bit for bit as before. ``ModelStep(..., fused=True)`` fuses it too.
+FUSED_METHODS = ("rk4",)
+#: the fused one-period functions are used up to this many states ...
 FUSED_MAX_STATES = 4
 #: ... and up to this many operations of the cse'd one-period step expression (the pendulum's RK4:
 #: 41, its Euler step 8; the magman's RK4 124, the double pendulum's 271: stage-wise is faster there)
@@ -207,9 +213,9 @@ class ModelStep:
     """x' = f^s(x, u) by ``"euler"`` or ``"rk4"`` from ``env.symbolic``, with exact Jacobians."""
 
     def __init__(self, env, method: str = "euler", fused: bool | None = None):
-        """``fused``: use the fused one-period functions (module docstring); None (default) = where
-        the system is small enough (``FUSED_MAX_STATES``, ``FUSED_MAX_OPS``), False = never (the
-        stage-wise path), True = always."""
+        """``fused``: use the fused one-period functions (module docstring); None (default) = for
+        the ``FUSED_METHODS`` where the system is small enough (``FUSED_MAX_STATES``,
+        ``FUSED_MAX_OPS``), False = never (the stage-wise path), True = always."""
         self.env = env
         self.method = check_method(method)
         self.sym = require_symbolic(env, f"the {method} prediction model")
@@ -222,7 +228,8 @@ class ModelStep:
         self._eye = np.eye(self.n)
         self._fj = _FJ(self.sym)
         if fused is None:
-            fused = self.n <= FUSED_MAX_STATES and _Fused.ops(self.sym, self.method) <= FUSED_MAX_OPS
+            fused = (self.method in FUSED_METHODS and self.n <= FUSED_MAX_STATES
+                     and _Fused.ops(self.sym, self.method) <= FUSED_MAX_OPS)
         self._fused = _Fused(self.sym, self.method, self._wrap_idx) if fused else None
         rf = getattr(env, "reward_fn", None)
         self._reward_grad = rf.gradients if rf is not None and hasattr(rf, "gradients") else self.sym.reward_gradients

@@ -17,7 +17,8 @@ def _states(env, k, seed):
 
 
 @pytest.mark.parametrize("name,kw,method,fused", [
-    ("pendulum", {}, "rk4", True), ("pendulum", {}, "euler", True), ("magman", {"n_coils": 3}, "euler", True),
+    ("pendulum", {}, "rk4", True),
+    ("pendulum", {}, "euler", False), ("magman", {"n_coils": 3}, "euler", False),  # Euler: stage-wise by default
     ("magman", {"n_coils": 3}, "rk4", False),  # 124 operations > FUSED_MAX_OPS
     ("double_pendulum", {}, "rk4", False), ("drone", {}, "euler", False),  # 12 states > FUSED_MAX_STATES
 ])
@@ -25,10 +26,12 @@ def test_selection_rule(name, kw, method, fused):
     env = esrl.make("env", name, **kw)
     assert (ModelStep(env, method)._fused is not None) == fused
     assert ModelStep(env, method, fused=False)._fused is None
+    if name in ("pendulum", "magman") and (fused or method == "euler"):  # forced on (quick to compile here)
+        assert ModelStep(env, method, fused=True)._fused is not None
 
 
 @pytest.mark.parametrize("name,kw,method", [
-    ("pendulum", {}, "rk4"), ("pendulum", {}, "euler"), ("pendulum", {"substeps": 3}, "rk4"),
+    ("pendulum", {}, "rk4"), ("pendulum", {}, "euler"), ("pendulum", {"substeps": 2}, "rk4"),
     ("pendulum", {"substeps": 2}, "euler"), ("magman", {"n_coils": 3}, "euler"), ("magman", {"n_coils": 3}, "rk4"),
 ])
 def test_fused_equals_stage_wise(name, kw, method):
