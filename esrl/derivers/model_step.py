@@ -227,6 +227,8 @@ class ModelStep:
         self._wrap_idx = np.flatnonzero(mask)
         self._eye = np.eye(self.n)
         self._fj = _FJ(self.sym)
+        if fused is not None and not isinstance(fused, (bool, np.bool_)):
+            raise ValueError(f"fused = {fused!r} is invalid: must be None (automatic), True or False")
         if fused is None:
             fused = (self.method in FUSED_METHODS and self.n <= FUSED_MAX_STATES
                      and _Fused.ops(self.sym, self.method) <= FUSED_MAX_OPS)

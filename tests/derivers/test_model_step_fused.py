@@ -26,6 +26,8 @@ def test_selection_rule(name, kw, method, fused):
     env = esrl.make("env", name, **kw)
     assert (ModelStep(env, method)._fused is not None) == fused
     assert ModelStep(env, method, fused=False)._fused is None
+    with pytest.raises(ValueError, match="fused = 'yes' is invalid"):
+        ModelStep(env, method, fused="yes")
     if name in ("pendulum", "magman") and (fused or method == "euler"):  # forced on (quick to compile here)
         assert ModelStep(env, method, fused=True)._fused is not None
 
