@@ -23,6 +23,7 @@ from typing import Any, Sequence
 
 import numpy as np
 import sympy
+from sympy.printing.numpy import NumPyPrinter
 
 
 class wrap_angle(sympy.Function):
@@ -84,6 +85,96 @@ class Batched:
             for i, v in zip(self.nonzero, vals):
                 out[i] = v  # broadcasts constants (lambdify returns plain numbers for them)
         return np.ascontiguousarray(out.T).reshape((B,) + self.shape)
+
+
+class _ExactPrinter(NumPyPrinter):
+    """NumPy code printer with round-trip floats (``repr``), fully qualified ``numpy.`` names."""
+
+    def _print_Float(self, expr):
+        f = float(expr)
+        if np.isfinite(f):
+            return repr(f)
+        return "numpy.nan" if np.isnan(f) else ("" if f > 0 else "-") + "numpy.inf"
+
+
+def compile_stacked(args: Sequence[sympy.Symbol], exprs: Sequence[Any], printer: type | None = None):
+    """``f(*cols) -> (len(exprs), B)`` float64: the expressions compiled into one numpy function
+    whose outputs are computed as *one* matrix product.
+
+    The common subexpressions are computed first (``sympy.cse``); every (reduced) output is then a
+    linear combination c_0 + sum_t c_t T_t of non-constant terms T_t (``as_coefficients_dict``),
+    so the outputs are ``C @ stack(T) + c_0`` with the coefficient matrix C built here: one
+    stacking and one matrix product instead of two numpy calls per term. When a term is not
+    finite, each output is summed from its own terms instead (so an inf term gives nan only
+    where it occurs, as with ``lambdify``, not through 0 * inf in the product). Equal to ``lambdify``
+    of the same expressions up to rounding (the sums are taken in another order; floats are
+    printed exactly; ``printer``: a NumPyPrinter subclass to print with, default round-trip floats).
+    Each column argument is a (B,) array; the generated source is built here
+    from the given expressions only (no user text is executed).
+    """
+    exprs = [sympy.sympify(e) for e in exprs]
+    args = list(args)
+    names = {str(a) for a in args}
+    if any(not str(a).isidentifier() for a in args) or len(names) != len(args):
+        raise ValueError(f"compile_stacked: argument symbols must have distinct identifier names, got {args}")
+    prefix = "_t"
+    while any(n.startswith(prefix) for n in names):
+        prefix = "_" + prefix
+    subs, red = sympy.cse(exprs, symbols=sympy.numbered_symbols(prefix))
+    terms: list[Any] = []
+    index: dict[Any, int] = {}
+    rows = []
+    for e in red:
+        row = {}
+        for t, c in e.as_coefficients_dict().items():
+            if t == 1:
+                row[None] = row.get(None, 0.0) + float(c)
+                continue
+            if t not in index:
+                index[t] = len(terms)
+                terms.append(t)
+            row[index[t]] = row.get(index[t], 0.0) + float(c)
+        rows.append(row)
+    C = np.zeros((len(exprs), len(terms)))
+    c0 = np.zeros((len(exprs), 1))
+    for i, row in enumerate(rows):
+        for j, c in row.items():
+            if j is None:
+                c0[i, 0] = c
+            else:
+                C[i, j] = c
+    pr = (printer or _ExactPrinter)({"fully_qualified_modules": True, "inline": True, "allow_unknown_functions": True,
+                        "user_functions": {}})
+    argnames = [str(a) for a in args]
+    lines = [f"def _stacked({', '.join(argnames)}):"]
+    for sym, e in subs:
+        lines.append(f"    {sym} = {pr.doprint(e)}")
+    if terms:
+        # a non-finite term must not reach the outputs that do not contain it (0 * inf = nan in the
+        # product): then each output is summed from its own terms only
+        lines.append(f"    _T = numpy.array([{', '.join(pr.doprint(t) for t in terms)}])")
+        lines.append("    if _isfinite(_T).all():")
+        lines.append("        return _C @ _T + _c0")
+        lines.append("    return _own_terms(_T)")
+    else:
+        lines.append(f"    return numpy.repeat(_c0, len({argnames[0]}), axis=1)" if argnames else "    return _c0.copy()")
+    src = "\n".join(lines) + "\n"
+    own = [(c0[i, 0], [(j, C[i, j]) for j in np.flatnonzero(C[i])]) for i in range(len(exprs))]
+
+    def _own_terms(T):
+        out = np.empty((len(own), T.shape[1]))
+        for i, (a, row) in enumerate(own):
+            acc = np.full(T.shape[1], a)
+            for j, c in row:
+                acc += c * T[j]
+            out[i] = acc
+        return out
+
+    ns = {"numpy": np, "_C": C, "_c0": c0, "_isfinite": np.isfinite, "_own_terms": _own_terms}
+    exec(compile(src, "<esrl.compile_stacked>", "exec"), ns)  # noqa: S102 - source generated above
+    fn = ns["_stacked"]
+    fn.source = src
+    return fn
 
 
 def _cols(*arrays: np.ndarray) -> list[np.ndarray]:
