@@ -137,7 +137,7 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
         dataset.save(job_dir / "dataset.npz")  # the optimal transitions, kept even if a later stage fails
     if p.regressor is not None:
         # (fits annotated by their fitter, e.g. proxy coverage, are not cached)
-        cache = None if hasattr(p.fitter, "annotate") else _model_cache_path(cfg)
+        cache = None if hasattr(p.fitter, "annotate") else _model_cache_path(cfg, p.regressor)
         cached = _load_cached_model(cache) if cache else None
         if cached is not None:
             log.info("regression: reusing the cached fit %s", cache)
@@ -254,7 +254,8 @@ def fit_symbolic(p: Prepared, numeric_model: Any, seed: int, job_dir: Path, save
         # the evaluation states are passed only so that the check can refuse to share them
         p.regressor.bind_closed_loop(p.env, p.deriver, p.n_steps, p.eval.success_steps, p.eval.success_band,
                                      eval_states=p.x0,
-                                     actions=getattr(numeric_model, "actions", None))
+                                     actions=getattr(numeric_model, "actions", None),
+                                     fallback_model=numeric_model)
     t0 = time.perf_counter()
     result = p.regressor.fit(data, p.fitter, seed)
     elapsed = time.perf_counter() - t0
@@ -364,13 +365,22 @@ def _store_cached_reference(path: Path, returns: np.ndarray, statuses: list[str]
     write_json_atomic(path / "index.json", {"statuses": list(statuses)})  # last: marks complete
 
 
-def _model_cache_path(cfg: DictConfig) -> Path | None:
+def _model_cache_path(cfg: DictConfig, regressor: Any = None) -> Path | None:
+    """``<output.model_cache_dir>/<digest>`` of what the fit depends on: env, learner, sr_data,
+    regressor, fitter and seed. A regressor whose kept model depends on the run's closed loop
+    (``regressor.selects_closed_loop``, e.g. SNGP ``select: closed_loop``, which ranks its
+    restarts by simulating the run's deriver) adds the deriver and the success test to the key,
+    so that e.g. a fuzzy_baseline job never hands its selection to a raw job; every other key is
+    unchanged (the caches of the thesis settings stay valid)."""
     if not cfg.output.model_cache_dir:
         return None
     import hashlib
 
     keys = {k: _plain(cfg[k]) for k in ("env", "learner", "sr_data", "regressor", "fitter")}
     keys["seed"] = int(cfg.seed)
+    if getattr(regressor, "selects_closed_loop", False):
+        keys["closed_loop"] = {"deriver": _plain(cfg.deriver),
+                               "eval": {k: _plain(cfg.eval[k]) for k in ("t_sim", "success_steps", "success_band")}}
     digest = hashlib.sha256(OmegaConf.to_yaml(OmegaConf.create(keys)).encode()).hexdigest()[:24]
     return Path(cfg.output.model_cache_dir).expanduser() / digest
 

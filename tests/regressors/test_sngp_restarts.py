@@ -184,3 +184,62 @@ def test_restart_config_validation():
         SNGPConfig(select="closed_loop", restart_until=1.5)
     c = SNGPConfig()
     assert (c.restarts, c.select, c.restart_until) == (1, "fitness", None)  # the thesis: one run
+
+
+class FallbackGainDeriver(GainDeriver):
+    """Plays u = -gain x with the gain of ``model.fallback_model`` (like fuzzy_baseline, which
+    ignores the fitted candidate and uses the numeric V the pipeline attaches)."""
+
+    def act(self, x):
+        return -self.model.fallback_model.gain * np.asarray(x)
+
+
+def test_check_gives_candidates_the_fallback_model():
+    """The check attaches the numeric V as the pipeline attaches it to the kept model: a candidate
+    of gain 0 simulated through its fallback of gain 1 reaches 0 in one step (success 1, return 0);
+    a candidate that carries its own fallback (gain 0: x stays x_0) keeps it."""
+    env = LineEnv()
+    check = make_check(env, FallbackGainDeriver(), 10, 5, 0.05, n=200, seed=3, fallback_model=Gain(1.0))
+    assert check(Gain(0.0)) == {"success": 1.0, "mean_return": 0.0}
+    own = Gain(1.0)
+    own.fallback_model = Gain(0.0)
+    x0 = check.states[:, 0]
+    assert check(own)["mean_return"] == pytest.approx(-10 * np.mean(np.abs(x0)))
+    # a deriver that ignores the candidate scores all restarts alike: the ranking falls to the fitness
+    runs = [{"fitness": 2.0}, {"fitness": 1.0}, {"fitness": 3.0}]
+    scores = [check(Gain(g)) for g in (0.0, 0.3, 0.9)]
+    assert scores[0] == scores[1] == scores[2] and select_run(runs, scores, "closed_loop") == 1
+
+
+def test_model_cache_key_includes_the_closed_loop_only_when_it_selects():
+    """Table 3.5 shares one gproxy fit between the fuzzy_baseline and raw jobs of a seed through the
+    model cache. With select = closed_loop the kept restart depends on the deriver the check
+    simulates, so the two jobs must not share it; with select = fitness the key is the plain one."""
+    import hashlib
+
+    from omegaconf import OmegaConf
+
+    from esrl.pipeline import _model_cache_path
+
+    def cfg(deriver, select, t_sim=3.0, n_states=100):
+        return OmegaConf.create({
+            "env": {"name": "magman", "dt": 0.01}, "learner": {"name": "fuzzy_vi", "gamma": 0.99},
+            "sr_data": {"states": "grid"}, "regressor": {"name": "sngp", "select": select, "restarts": 3},
+            "fitter": {"name": "gproxy"}, "seed": 4, "output": {"model_cache_dir": "/c"},
+            "deriver": {"name": deriver, "gamma": "${learner.gamma}"},
+            "eval": {"t_sim": t_sim, "success_steps": 25, "success_band": 0.05, "n_initial_states": n_states}})
+
+    fit = SNGPRegressor(_cfg(restarts=3))
+    sel = SNGPRegressor(_cfg(restarts=3, select="closed_loop"))
+    assert not fit.selects_closed_loop and sel.selects_closed_loop
+    plain = {"env": {"name": "magman", "dt": 0.01}, "learner": {"name": "fuzzy_vi", "gamma": 0.99},
+             "sr_data": {"states": "grid"}, "regressor": {"name": "sngp", "select": "fitness", "restarts": 3},
+             "fitter": {"name": "gproxy"}, "seed": 4}
+    digest = hashlib.sha256(OmegaConf.to_yaml(OmegaConf.create(plain)).encode()).hexdigest()[:24]
+    a = _model_cache_path(cfg("raw", "fitness"), fit)
+    assert a == _model_cache_path(cfg("fuzzy_baseline", "fitness"), fit) == _model_cache_path(cfg("raw", "fitness"))
+    assert a.name == digest  # the thesis setting's key is the one of earlier sessions
+    raw, fb = _model_cache_path(cfg("raw", "closed_loop"), sel), _model_cache_path(cfg("fuzzy_baseline", "closed_loop"), sel)
+    assert raw != fb
+    assert _model_cache_path(cfg("raw", "closed_loop", t_sim=2.0), sel) != raw  # the check's episode length
+    assert _model_cache_path(cfg("raw", "closed_loop", n_states=50), sel) == raw  # not the evaluation states

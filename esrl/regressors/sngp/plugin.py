@@ -323,18 +323,27 @@ class SNGPRegressor(Regressor):
         with single_blas_thread():
             return self._fit(data, fitter, seed, warm_start, variable_names)
 
+    @property
+    def selects_closed_loop(self) -> bool:
+        """True when the kept model depends on the closed-loop check (the run's deriver and
+        success test), so that the pipeline's model cache keys the fit by them too."""
+        return self.config.select == "closed_loop"
+
     def bind_closed_loop(self, env, deriver, n_steps: int, window: int, band: float,
-                         eval_states=None, actions=None) -> None:
+                         eval_states=None, actions=None, fallback_model=None) -> None:
         """Called by the pipeline before ``fit``: what ``select = closed_loop`` simulates (the env,
         the run's deriver, the episode length and the success test of the evaluation). The
-        evaluation states are passed only to refuse a validation set that shares one of them."""
+        evaluation states are passed only to refuse a validation set that shares one of them.
+        ``actions`` and ``fallback_model`` (the learned numeric V) are given to each candidate as
+        the pipeline gives them to the kept model, so the check simulates what the evaluation will."""
         if self.config.select != "closed_loop":
             self._check = None
             return
         from esrl.regressors.sngp.select import make_check
 
         self._check = make_check(env, deriver, n_steps, window, band, self.config.select_states,
-                                 self.config.select_seed, eval_states=eval_states, actions=actions)
+                                 self.config.select_seed, eval_states=eval_states, actions=actions,
+                                 fallback_model=fallback_model)
 
     def _fit(self, data, fitter, seed, warm_start, variable_names) -> RegressionResult:
         cfg = self.config

@@ -33,10 +33,15 @@ def validation_states(env, n: int, seed: int) -> np.ndarray:
 
 
 def make_check(env, deriver, n_steps: int, window: int, band: float, n: int, seed: int,
-               eval_states: np.ndarray | None = None, actions: Any = None) -> Callable[[Any], dict]:
+               eval_states: np.ndarray | None = None, actions: Any = None,
+               fallback_model: Any = None) -> Callable[[Any], dict]:
     """A function model -> {"success", "mean_return"} simulating ``deriver`` on ``model`` from
     the validation states (see the module docstring). ``actions``: the action set U given to a
-    candidate that has none (the Baseline deriver maximises over ``model.actions``)."""
+    candidate that has none (the Baseline deriver maximises over ``model.actions``);
+    ``fallback_model``: the numeric V given to a candidate that has none, as the pipeline gives
+    it to the kept model (chapter 3's fuzzy_baseline and hybrid derivers use it). A deriver that
+    ignores the candidate (fuzzy_baseline) scores every restart alike, so the ranking falls to
+    the fitness."""
     from esrl.evaluation.metrics import success, trajectory_return
     from esrl.evaluation.simulate import simulate
 
@@ -51,6 +56,8 @@ def make_check(env, deriver, n_steps: int, window: int, band: float, n: int, see
     def check(model) -> dict:
         if getattr(model, "actions", None) is None and actions is not None:
             model.actions = actions
+        if fallback_model is not None and getattr(model, "fallback_model", None) is None:
+            model.fallback_model = fallback_model
         deriver.bind(env, model)
         with np.errstate(all="ignore"):
             sim = simulate(env, deriver, x0, int(n_steps))
