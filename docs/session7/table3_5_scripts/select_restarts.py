@@ -65,6 +65,8 @@ def main(sweep: Path, Rs: list[int]) -> None:
     for d in sorted(sweep.iterdir()):
         if (d / "metrics.json").exists():
             jobs[int(metrics(d)["seed"])] = d
+    memo_path = sweep.parent / (sweep.name + "_check_scores.json")
+    memo = json.loads(memo_path.read_text()) if memo_path.exists() else {}
     rows = []
     for s in [int(v) for v in os.environ.get("SEEDS", "0,1,2,3,4,5,6,7,8,9").split(",")]:
         d0 = S5 / "t35_magman_500_seed2_fix" / "1" if s == 2 else S5 / "t35_magman_500" / str(10 + s)
@@ -75,8 +77,11 @@ def main(sweep: Path, Rs: list[int]) -> None:
                 break
             m = metrics(d)
             assert m["deriver"] == "raw" and int(m["seed"]) == restart_seed(s, r), (d, m["seed"])
-            model = SymbolicV.load(d / "model.json")
-            sc = check(model)
+            key = str(Path(d).resolve())
+            if key not in memo:  # the check is deterministic: keep its scores between calls
+                memo[key] = check(SymbolicV.load(d / "model.json"))
+                memo_path.write_text(json.dumps(memo, indent=1))
+            sc = memo[key]
             row["cands"].append({"r": r, "dir": str(d), "fitness": m["regression"]["fitness"], "score": sc,
                                  "I": performance_ratio(b_ret, m["per_trajectory"]["return"]),
                                  "D": m["aggregate"]["mean_final_distance"],
