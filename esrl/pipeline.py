@@ -393,6 +393,8 @@ def _model_cache_path(cfg: DictConfig, regressor: Any = None) -> Path | None:
     if getattr(regressor, "selects_closed_loop", False):
         keys["closed_loop"] = {"deriver": _plain(cfg.deriver),
                                "eval": {k: _plain(cfg.eval[k]) for k in ("t_sim", "success_steps", "success_band")}}
+        if cfg.eval.get("success_dims") is not None:  # only when set, so the older keys stay valid
+            keys["closed_loop"]["eval"]["success_dims"] = _plain(cfg.eval.success_dims)
     digest = hashlib.sha256(OmegaConf.to_yaml(OmegaConf.create(keys)).encode()).hexdigest()[:24]
     return Path(cfg.output.model_cache_dir).expanduser() / digest
 

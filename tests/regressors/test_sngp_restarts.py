@@ -243,3 +243,8 @@ def test_model_cache_key_includes_the_closed_loop_only_when_it_selects():
     assert raw != fb
     assert _model_cache_path(cfg("raw", "closed_loop", t_sim=2.0), sel) != raw  # the check's episode length
     assert _model_cache_path(cfg("raw", "closed_loop", n_states=50), sel) == raw  # not the evaluation states
+    dims = cfg("raw", "closed_loop")
+    dims.eval.success_dims = [0]
+    assert _model_cache_path(dims, sel) != raw  # the check's success test (eval.success_dims)
+    dims.eval.success_dims = None
+    assert _model_cache_path(dims, sel) == raw  # unset: the key without it
