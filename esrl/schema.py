@@ -4,6 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
+from esrl.envs.base import check_state_indices
 from esrl.learners.dataset import SampleConfig
 from esrl.registry import ConfigError
 
@@ -36,12 +37,7 @@ class EvalConfig:
             raise ConfigError(f"eval.success_steps = {self.success_steps} is invalid: must be >= 1")
         if not 0 < self.success_band < 1:
             raise ConfigError(f"eval.success_band = {self.success_band} is invalid: must be in (0, 1)")
-        if self.success_dims is not None:
-            dims = list(self.success_dims)
-            if not dims or any(isinstance(d, bool) or int(d) != d or d < 0 for d in dims):
-                raise ConfigError(f"eval.success_dims = {dims} is invalid: must be null (the env's) or a "
-                                  "non-empty list of state indices >= 0")
-            self.success_dims = [int(d) for d in dims]
+        self.success_dims = check_state_indices("eval.success_dims", self.success_dims, "the env's")
 
 
 @dataclass

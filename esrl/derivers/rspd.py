@@ -76,6 +76,7 @@ from esrl.derivers.box_penalty import BoxPenalty
 from esrl.derivers.baseline import check_gamma
 from esrl.derivers.model_step import ModelStep, check_method, require_symbolic, value_and_grad
 from esrl.derivers.qspd import maximize_box
+from esrl.envs.base import check_state_indices
 from esrl.models.box_clipped import BoxClippedV
 from esrl.registry import ConfigError, register
 
@@ -270,12 +271,7 @@ class RSPDConfig:
             raise ConfigError(f"path_weight = {self.path_weight} is invalid: must be a number in [0, 1]")
         if not (np.isfinite(self.state_penalty) and self.state_penalty >= 0.0):
             raise ConfigError(f"state_penalty = {self.state_penalty} is invalid: must be a finite number >= 0")
-        if self.state_penalty_dims is not None:
-            dims = list(self.state_penalty_dims)
-            if not dims or any(isinstance(d, bool) or int(d) != d or d < 0 for d in dims):
-                raise ConfigError(f"state_penalty_dims = {dims} is invalid: must be null (all dims) or a "
-                                  "non-empty list of state indices >= 0")
-            self.state_penalty_dims = [int(d) for d in dims]
+        self.state_penalty_dims = check_state_indices("state_penalty_dims", self.state_penalty_dims, "all dims")
         for name in ("ftol", "xtol", "gtol"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):

@@ -37,6 +37,18 @@ def check_nonnegative(config: Any, *names: str) -> None:
             raise ConfigError(f"{name} = {v} is invalid: must be a finite number >= 0")
 
 
+def check_state_indices(name: str, dims, null_means: str) -> list[int] | None:
+    """None, or ``dims`` as a non-empty list of ints >= 0; ConfigError otherwise (the env's
+    dimension count is checked where the env is known)."""
+    if dims is None:
+        return None
+    dims = list(dims)
+    if not dims or any(isinstance(d, bool) or int(d) != d or d < 0 for d in dims):
+        raise ConfigError(f"{name} = {dims} is invalid: must be null ({null_means}) or a "
+                          "non-empty list of state indices >= 0")
+    return [int(d) for d in dims]
+
+
 @dataclass
 class EnvConfig:
     """Fields shared by every env. Lists left empty take the env's thesis defaults."""

@@ -384,19 +384,16 @@ def forward_kernel(problem):
     p = problem
     if p._fused is None or p._custom_post:
         return None
-    env = p.env
+    return _per_env(_FORWARD_CACHE, p.env, lambda: _build_forward(p))
+
+
+def _per_env(cache, env, build):
+    """``build()`` once per env (a weak key: a dropped env frees its kernels)."""
     try:
-        return _FORWARD_CACHE[env]
+        return cache[env]
     except KeyError:
-        pass
-    except TypeError:  # pragma: no cover - envs are weak-referenceable
-        return None
-    kern = _build_forward(p)
-    try:
-        _FORWARD_CACHE[env] = kern
-    except TypeError:  # pragma: no cover
-        pass
-    return kern
+        kern = cache[env] = build()
+        return kern
 
 
 def _build_forward(p):
@@ -515,18 +512,7 @@ def rollout_kernels(problem):
     env = p.env
     if numba_module() is None or getattr(env, "scalar_dynamics", None) is None or p._custom_post or not p._fast:
         return None
-    try:
-        return _ROLLOUT_CACHE[env]
-    except KeyError:
-        pass
-    except TypeError:  # pragma: no cover
-        return None
-    kern = _build_rollouts(p)
-    try:
-        _ROLLOUT_CACHE[env] = kern
-    except TypeError:  # pragma: no cover
-        pass
-    return kern
+    return _per_env(_ROLLOUT_CACHE, env, lambda: _build_rollouts(p))
 
 
 class _Rollouts:
