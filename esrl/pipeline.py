@@ -142,7 +142,12 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
     dataset = learned.info.get("dataset")
     if dataset is not None and hasattr(dataset, "save"):
         dataset.save(job_dir / "dataset.npz")  # the optimal transitions, kept even if a later stage fails
-    if p.regressor is not None:
+    sr_info = None
+    if p.regressor is not None and not p.deriver.uses_fit:
+        # e.g. fuzzy_baseline beside the proxy derivers of a chapter-3 sweep: the fit would be thrown away
+        log.info("deriver=%s uses only the learned numeric V: regressor=%s is not run", p.deriver.plugin_name,
+                 p.regressor.plugin_name)
+    elif p.regressor is not None:
         c0 = time.process_time()
         # (fits annotated by their fitter, e.g. proxy coverage, are not cached)
         cache = None if hasattr(p.fitter, "annotate") else _model_cache_path(cfg, p.regressor)
@@ -163,7 +168,7 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
         # process CPU of the whole stage (the fit and the post-fit diagnostics; regress_s is the fit's wall time)
         timings["regress_cpu_s"] = time.process_time() - c0
 
-    horizon = (sr_info or {}).get("horizon") if p.regressor is not None else None
+    horizon = (sr_info or {}).get("horizon")
     if horizon is not None and getattr(p.deriver.config, "horizon_from_model", False):
         p.deriver.config.horizon = model_horizon(p.deriver.config, horizon)
         log.info("deriver=%s: horizon H = %d from the fitted model (estimated %d)", p.deriver.plugin_name,
@@ -233,7 +238,7 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
         "learner_info": _jsonable(learned.info),
         "regressor": p.regressor.plugin_name if p.regressor is not None else None,
         "fitter": p.fitter.plugin_name if p.fitter is not None else None,
-        "regression": sr_info if p.regressor is not None else None,
+        "regression": sr_info,
         "timings": timings,
         **metrics,
     }

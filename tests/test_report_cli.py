@@ -107,8 +107,10 @@ def test_figures_are_valid_nontrivial_pngs(sweep):
     import matplotlib.image
 
     pngs = sorted((sweep / "report" / "figures").glob("*.png"))
-    # 4 runs x (trajectories, V surface, time series, coverage map) + 2 across runs
-    assert len(pngs) == 18, [p.name for p in pngs]
+    # 4 runs x (trajectories, V surface, time series) + a coverage map per proxy run (the
+    # fuzzy_baseline job runs no regression, so it has no proxy coverage) + 2 across runs
+    assert len(pngs) == 4 * 3 + 3 + 2, [p.name for p in pngs]
+    assert not any(p.name.startswith("coverage_map_baseline") for p in pngs)
     for p in pngs:
         data = p.read_bytes()
         assert data.startswith(PNG_SIGNATURE), p.name

@@ -13,6 +13,9 @@ from esrl.registry import ConfigError
 
 class Deriver:
     requires: frozenset[str] = frozenset({"value"})
+    #: False for a deriver that never uses the fitted symbolic model (it works from the learned
+    #: numeric V alone): the pipeline then skips the regression
+    uses_fit: bool = True
 
     def __init__(self, config):
         self.config = config

@@ -132,6 +132,7 @@ class FuzzyBaselineDeriver(_DiscreteSetDeriver):
     """(3.3) over U with the numeric V^ behind a proxy model (Baseline of Tables 3.2/3.3)."""
 
     requires = frozenset({"value"})
+    uses_fit = False  # the pipeline hands it the learned numeric V and runs no regression
 
     def bind(self, env, model) -> None:
         super().bind(env, model)

@@ -161,13 +161,17 @@ def test_model_cache_shares_one_fit_between_jobs(esrl_cli, tmp_path):
     sr = [*FAST, "regressor=fuzzy_bf", "regressor.counts=[7,7]", "fitter=mse", "sr_data.counts=[9,9]",
           f"output.model_cache_dir={cache}"]
     a = esrl_cli(*sr, "deriver=baseline", "hydra.run.dir=" + str(tmp_path / "a"))
-    b = esrl_cli(*sr, "deriver=fuzzy_baseline", "hydra.run.dir=" + str(tmp_path / "b"))
+    b = esrl_cli(*sr, "deriver=grid", "deriver.grid_points=[5]", "hydra.run.dir=" + str(tmp_path / "b"))
+    fb = esrl_cli(*sr, "deriver=fuzzy_baseline", "hydra.run.dir=" + str(tmp_path / "fb"))
     plain = esrl_cli(*FAST, "hydra.run.dir=" + str(tmp_path / "plain"))
-    assert a.returncode == 0 and b.returncode == 0 and plain.returncode == 0, a.stderr + b.stderr
+    assert a.returncode == b.returncode == fb.returncode == plain.returncode == 0, a.stderr + b.stderr + fb.stderr
     assert "reusing the cached fit" not in (tmp_path / "a" / "esrl.log").read_text()
     assert "reusing the cached fit" in (tmp_path / "b" / "esrl.log").read_text()
-    # the cached fit still carries the learned fuzzy V: fuzzy_baseline = the plain fuzzy-V Baseline
-    assert _metrics(tmp_path / "b")["per_trajectory"]["return"] == _metrics(tmp_path / "plain")["per_trajectory"]["return"]
+    # fuzzy_baseline uses only the learned fuzzy V: no regression, no cache, the plain fuzzy-V Baseline
+    fb_log = (tmp_path / "fb" / "esrl.log").read_text()
+    assert "regressor=fuzzy_bf is not run" in fb_log and "reusing the cached fit" not in fb_log
+    assert _metrics(tmp_path / "fb")["regression"] is None
+    assert _metrics(tmp_path / "fb")["per_trajectory"]["return"] == _metrics(tmp_path / "plain")["per_trajectory"]["return"]
     assert _metrics(tmp_path / "a")["per_trajectory"]["return"] != _metrics(tmp_path / "plain")["per_trajectory"]["return"]
 
 

@@ -4,6 +4,8 @@
 # (3.27), epsilon = -0.001; the policy is derived from P directly (deriver=raw). Training
 # samples: the fuzzy grid states (sr_data.counts = B_X, set by the bench).
 # Table 3.4's "Local search iterations 500" has no separate knob here (the epoch length is 500).
+# No post-run pruning of features (the thesis prunes none; on magman the greedy pruning costs
+# minutes per fit).
 defaults:
   - override /regressor: sngp
   - override /fitter: gproxy
@@ -17,6 +19,7 @@ regressor:
   generations: 500
   epochs: 1
   threads: 1
+  prune_tol: null
 fitter:
   epsilon: -0.001
 sr_data:
