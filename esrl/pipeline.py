@@ -190,7 +190,8 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         sim = simulate(p.env, p.deriver, p.x0, p.n_steps, writer=writer, value_fn=model.value,
-                       batch_size=p.eval.batch_size, progress=bar)
+                       batch_size=p.eval.batch_size, progress=bar,
+                       success_window=p.eval.success_steps, success_band=p.eval.success_band)
     finally:
         if writer is not None:
             writer.close()

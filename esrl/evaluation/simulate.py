@@ -80,13 +80,17 @@ def _make_progress(progress: Any, total: int) -> tuple[Any, bool]:
 def simulate(env, deriver, x0: np.ndarray, n_steps: int, *, writer=None,
              value_fn: Callable[[np.ndarray], np.ndarray] | None = None, progress: Any = None,
              batch_size: int | None = None, episode_offset: int = 0,
-             frozen_action: str = "deriver", reset: bool = True) -> SimulationResult:
+             frozen_action: str = "deriver", reset: bool = True,
+             success_window: int = metrics.SUCCESS_WINDOW,
+             success_band: float = metrics.SUCCESS_BAND) -> SimulationResult:
     """Simulate K = len(x0) episodes of ``n_steps`` steps; see the module docstring.
 
     ``deriver`` must already be bound (``deriver.bind(env, model)``); ``deriver.reset`` is called
     with the initial states of every batch unless ``reset=False``. ``progress``: None, True (log
     lines / bar through :mod:`esrl.progress`) or an object with ``update(n)`` counting steps.
-    Episode ids are ``episode_offset + i``."""
+    Episode ids are ``episode_offset + i``. ``success_window`` / ``success_band``: the success
+    test of the logged episode summaries (the run's ``eval.success_steps`` / ``success_band``, so
+    that the log agrees with metrics.json)."""
     x0 = np.atleast_2d(np.asarray(x0, dtype=np.float64))
     K, n = x0.shape
     T = int(n_steps)
@@ -117,7 +121,7 @@ def simulate(env, deriver, x0: np.ndarray, n_steps: int, *, writer=None,
         for b0 in range(0, K, bs):
             sl = slice(b0, min(b0 + bs, K))
             _run_batch(env, deriver, T, sl, states, actions, rewards, runtimes, values, frozen,
-                       episodes, writer, value_fn, bar, frozen_action, reset)
+                       episodes, writer, value_fn, bar, frozen_action, reset, (success_window, success_band))
     except BaseException:
         if writer is not None:
             try:
@@ -134,7 +138,7 @@ def simulate(env, deriver, x0: np.ndarray, n_steps: int, *, writer=None,
 
 
 def _run_batch(env, deriver, T, sl, states, actions, rewards, runtimes, values, frozen, episodes,
-               writer, value_fn, bar, frozen_action, reset) -> None:
+               writer, value_fn, bar, frozen_action, reset, success_test=None) -> None:
     X = states[sl]  # views into the result arrays
     U, R, F = actions[sl], rewards[sl], frozen[sl]
     Kb = X.shape[0]
@@ -188,7 +192,8 @@ def _run_batch(env, deriver, T, sl, states, actions, rewards, runtimes, values, 
     if writer is not None:
         finals = X[:, T]
         rets = R.sum(axis=1)
-        succ = metrics.success(env, X)
+        window, band = success_test or (metrics.SUCCESS_WINDOW, metrics.SUCCESS_BAND)
+        succ = metrics.success(env, X, window=window, band=band)
         fdist = metrics.final_distance(env, finals)
         pdist = metrics.position_distance(env, finals)
         for i, j in enumerate(ids):
