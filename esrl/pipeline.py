@@ -49,6 +49,11 @@ def prepare(cfg: DictConfig) -> Prepared:
     from esrl.schema import EvalConfig
 
     ev = _structured(EvalConfig, cfg.eval)
+    # seeds go to numpy's generators, which refuse negative ones only when the stage starts
+    for key in ("seed", "learner_seed", "replicate", "replicates"):
+        v = cfg.get(key)
+        if v is not None and int(v) < 0:
+            raise ConfigError(f"{key} = {v} is invalid: must be an integer >= 0")
     if cfg.get("replicates") and cfg.replicate >= cfg.replicates:
         raise ConfigError(f"replicate = {cfg.replicate} is outside this method's {cfg.replicates} replicate(s) "
                           f"(valid 0..{cfg.replicates - 1}); skipped")
@@ -71,15 +76,24 @@ def prepare(cfg: DictConfig) -> Prepared:
         sr_data = _structured(SampleConfig, cfg.sr_data)
     if hasattr(learner, "check_env"):
         learner.check_env(env)
+    fitted = regressor is not None and deriver.uses_fit
+    if not produces_v and (not deriver.uses_fit or getattr(deriver, "uses_learned_v", False)):
+        # e.g. fuzzy_baseline / hybrid after trajopt: they need the learned numeric V, there is none
+        raise ConfigError(f"deriver={deriver.plugin_name} needs the learned numeric V, but learner="
+                          f"{learner.plugin_name} produces only a data set; choose a learner that learns V "
+                          f"(e.g. learner=fuzzy_vi) or another deriver")
     # A deriver that cannot use the learner's kind of V model is refused now, not mid-run.
-    offered = getattr(regressor if regressor is not None else learner, "model_capabilities", None)
+    offered = getattr(regressor if fitted else learner, "model_capabilities", None)
     if offered is not None:
-        missing = set(deriver.requires) - set(offered)
+        offered = set(offered) | (set(getattr(fitter, "adds_capabilities", ())) if fitted else set())
+        missing = set(deriver.requires) - offered
         if missing:
             raise ConfigError(
                 f"deriver={deriver.plugin_name} needs a V model with {', '.join(sorted(missing))}; "
-                f"{'regressor=' + regressor.plugin_name if regressor is not None else 'learner=' + learner.plugin_name}"
+                f"{'regressor=' + regressor.plugin_name + ' fitter=' + fitter.plugin_name if fitted else 'learner=' + learner.plugin_name}"
                 f" produces one with only {', '.join(sorted(offered))}")
+    if fitted:
+        _check_fit_data(learner, fitter, sr_data)
     if hasattr(deriver, "check_env"):
         deriver.check_env(env)
     n_steps = int(round(ev.t_sim / env.dt))
@@ -94,6 +108,24 @@ def prepare(cfg: DictConfig) -> Prepared:
         env.success_dims = tuple(ev.success_dims)  # this run's success test (every consumer reads the env)
     x0 = env.sample_initial_states(ev.n_initial_states, ev.initial_state_seed)
     return Prepared(cfg, env, learner, deriver, regressor, fitter, sr_data, ev, x0, n_steps)
+
+
+def _check_fit_data(learner, fitter, sr_data) -> None:
+    """ConfigError now if the fitter needs point sets or arrays the learner's data will not have."""
+    from esrl.learners.dataset import fit_data_names
+
+    if hasattr(learner, "fit_data_names"):
+        provided = learner.fit_data_names(sr_data)
+    elif hasattr(learner, "greedy_transitions"):
+        provided = fit_data_names(sr_data)
+    else:
+        return  # fit_symbolic refuses it (no greedy transitions)
+    missing = [n for n in dict.fromkeys((*fitter.needs, *fitter.needs_arrays)) if n not in provided]
+    if missing:
+        hint = (" (set sr_data.next_all=true)" if set(missing) <= {"next_all", "order"}
+                and not hasattr(learner, "fit_data_names") else "")
+        raise ConfigError(f"fitter={fitter.plugin_name} needs {', '.join(missing)} in its training data; "
+                          f"learner={learner.plugin_name} provides {', '.join(sorted(provided))}{hint}")
 
 
 def _structured(schema, node):

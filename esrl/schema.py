@@ -27,6 +27,8 @@ class EvalConfig:
     optimality: bool = False
 
     def __post_init__(self) -> None:
+        if self.initial_state_seed < 0:
+            raise ConfigError(f"eval.initial_state_seed = {self.initial_state_seed} is invalid: must be an integer >= 0")
         if self.n_initial_states < 1:
             raise ConfigError(f"eval.n_initial_states = {self.n_initial_states} is invalid: must be >= 1")
         if not self.t_sim > 0:

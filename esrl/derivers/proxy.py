@@ -151,6 +151,7 @@ class HybridDeriver(_DiscreteSetDeriver):
     """Algorithm 5 over U: P where the nearest training sample is covered, else the numeric RHS."""
 
     requires = frozenset({"value", "coverage"})
+    uses_learned_v = True  # falls back to the learned numeric V (model.fallback_model)
 
     def check_model(self, model) -> None:
         caps = set(getattr(model, "capabilities", ()))

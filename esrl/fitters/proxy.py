@@ -83,6 +83,8 @@ class ProxyConfig:
 @register("fitter", "proxy", config=ProxyConfig)
 class ProxyFitter(Fitter):
     needs = ("next_all", "current", "goal")
+    #: ``annotate`` adds these to the fitted model's capabilities (the Hybrid derivers need them)
+    adds_capabilities = frozenset({"coverage"})
     needs_arrays = ("order", "state_low", "state_high")
 
     @property

@@ -53,6 +53,16 @@ class SampleConfig:
             raise ConfigError(f"sr_data.n_states = {self.n_states} and n_support = {self.n_support} must be >= 1")
 
 
+def fit_data_names(cfg: SampleConfig) -> frozenset[str]:
+    """Names of the point sets and arrays :func:`build_fit_data` provides with ``cfg`` (so that a
+    fitter that needs others is refused before the learner runs)."""
+    names = {"current", "next", "goal", "support", "target", "reward", "best_action", "state_low", "state_high",
+             "wrap_mask"}
+    if cfg.next_all:
+        names |= {"next_all", "order"}
+    return frozenset(names)
+
+
 def sample_states(env, how: str, n: int, counts: list[int], seed: int) -> np.ndarray:
     lo, hi = env.state_low, env.state_high
     if how == "grid":

@@ -120,6 +120,10 @@ class TrajOptLearner(Learner):
         ds.gamma = float(self.config.gamma)
         self.dataset = ds
 
+    def fit_data_names(self, sr_data=None) -> frozenset[str]:
+        """The point sets and arrays of ``fit_data`` (checked against the fitter's needs early)."""
+        return TrajectoryDataset.FIT_DATA_NAMES
+
     def fit_data(self, env, support: str = "sobol", n_support: int = 500, seed: int = 0):
         """FitData of the last ``learn`` (see TrajectoryDataset.fit_data)."""
         if self.dataset is None:

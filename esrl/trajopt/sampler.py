@@ -145,6 +145,10 @@ class TrajectoryDataset:
         n = self.states.shape[1]
         return (np.concatenate(chunks) if chunks else np.zeros((0, n))), np.asarray(lengths, dtype=np.int64)
 
+    #: the point sets and arrays of ``fit_data``
+    FIT_DATA_NAMES = frozenset({"current", "next", "goal", "support", "test", "reward", "target", "test_lengths",
+                                "action", "state_low", "state_high", "wrap_mask"})
+
     def fit_data(self, env, support: str = "sobol", n_support: int = 500, seed: int = 0) -> FitData:
         """FitData for the fitters (names as esrl.learners.dataset): point sets ``current``,
         ``next``, ``goal``, ``support``, ``test``; arrays ``reward``, ``target`` (return-to-go),

@@ -63,3 +63,79 @@ def test_interrupt_during_simulation_keeps_model_and_finished_episodes(tmp_path,
     partial = [t for t in trajs if t.summary is None]
     assert [t.episode for t in done] == [0, 1] and [len(t.rewards) for t in done] == [50, 50]
     assert [t.episode for t in partial] == [2, 3] and [len(t.rewards) for t in partial] == [9, 9]
+
+
+# --- combinations that used to fail only after the (long) learning stage ----------------------
+CLASSIC_SR = ["learner=fuzzy_vi", "~env/reward", "~setup", "deriver=baseline", "regressor=sngp"]
+REFUSED = [
+    # fitter needs point sets / arrays the learner's data do not have
+    ([*CLASSIC_SR, "fitter=horizon"], ["fitter=horizon needs test, test_lengths", "learner=fuzzy_vi"]),
+    ([*CLASSIC_SR, "fitter=gproxy"], ["fitter=gproxy needs next_all", "sr_data.next_all=true"]),
+    ([*CLASSIC_SR, "fitter=proxy"], ["fitter=proxy needs next_all, order", "sr_data.next_all=true"]),
+    (["deriver=baseline", "fitter=gproxy"], ["fitter=gproxy needs next_all, best_action", "learner=trajopt"]),
+    # a deriver that needs the learned numeric V after a learner that learns none
+    (["deriver=fuzzy_baseline", "fitter=mse"], ["deriver=fuzzy_baseline needs the learned numeric V",
+                                                "learner=trajopt"]),
+    (["deriver=hybrid", "fitter=proxy"], ["deriver=hybrid needs the learned numeric V"]),
+    # the Hybrid derivers need coverage flags, which only fitter=proxy attaches
+    (["learner=fuzzy_vi", "~env/reward", "~setup", "deriver=hybrid", "regressor=sngp", "fitter=mse"],
+     ["deriver=hybrid needs a V model with coverage", "fitter=mse"]),
+    # seeds: numpy refuses negative ones only when the stage starts
+    (["seed=-1"], ["seed = -1 is invalid", ">= 0"]),
+    (["learner_seed=-2"], ["learner_seed = -2 is invalid"]),
+    (["eval.initial_state_seed=-3"], ["eval.initial_state_seed = -3 is invalid", ">= 0"]),
+    (["replicate=-1"], ["replicate = -1 is invalid"]),
+]
+
+
+@pytest.mark.parametrize("args,expected", REFUSED, ids=[" ".join(a) for a, _ in REFUSED])
+def test_incompatible_choices_are_refused_at_prepare(args, expected):
+    cfg = _cfg(*args, quick=False)
+    with pytest.raises(ConfigError) as e:
+        pipeline.prepare(cfg)
+    for text in expected:
+        assert text in str(e.value)
+
+
+ACCEPTED = [
+    [*CLASSIC_SR, "fitter=gproxy", "sr_data.next_all=true"],
+    ["learner=fuzzy_vi", "~env/reward", "~setup", "deriver=hybrid", "regressor=sngp", "fitter=proxy",
+     "sr_data.next_all=true"],
+    ["learner=fuzzy_vi", "~env/reward", "~setup", "deriver=fuzzy_baseline", "regressor=sngp", "fitter=mse"],
+    ["env=drone", "fitter=modeabc", "deriver=rspd"],  # the example
+    ["deriver=qspd", "fitter=mse"],
+]
+
+
+@pytest.mark.parametrize("args", ACCEPTED, ids=[" ".join(a) for a in ACCEPTED])
+def test_compatible_choices_still_prepare(args):
+    pipeline.prepare(_cfg(*args, quick=False))
+
+
+@pytest.mark.parametrize("next_all", [False, True])
+def test_declared_fit_data_names_are_what_build_fit_data_builds(next_all):
+    from esrl.learners.dataset import SampleConfig, build_fit_data, fit_data_names
+
+    env = esrl.make("env", "pendulum")
+    learner = esrl.make("learner", "fuzzy_vi", counts=[5, 5])
+    model = learner.learn(env, 0).model
+    sc = SampleConfig(counts=[4, 4], next_all=next_all)
+    data = build_fit_data(env, learner, model, sc)
+    assert set(data.point_sets) | set(data.arrays) == set(fit_data_names(sc))
+
+
+def test_declared_fit_data_names_are_what_the_trajectory_data_set_builds():
+    from esrl.trajopt.sampler import TrajectoryDataset
+
+    env = esrl.make("env", "pendulum")
+    # two hand-made trajectories of 2 and 1 steps (train, test); the values do not matter
+    S = np.array([[0.5, 0.0], [0.2, 0.0], [0.1, 0.0]])
+    ds = TrajectoryDataset(
+        states=S, actions=np.zeros((3, 1)), next_states=S * 0.5, rewards=-np.ones(3), step=np.array([0, 1, 0]),
+        trajectory=np.array([0, 0, 1]), traj_split=np.array([0, 1], dtype=np.int8), traj_x0=S[[0, 2]],
+        traj_horizon=np.array([2, 1]), traj_cost=np.array([2.0, 1.0]), traj_final=np.zeros((2, 2)),
+        failed_x0=np.zeros((0, 2)), failed_status=np.array([], dtype=str), gamma=0.9, dt=env.dt)
+    data = ds.fit_data(env, support="sobol", n_support=4)
+    assert set(data.point_sets) | set(data.arrays) == set(TrajectoryDataset.FIT_DATA_NAMES)
+    learner = esrl.make("learner", "trajopt")
+    assert learner.fit_data_names() == TrajectoryDataset.FIT_DATA_NAMES
