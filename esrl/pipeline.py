@@ -94,6 +94,12 @@ def prepare(cfg: DictConfig) -> Prepared:
                 f" produces one with only {', '.join(sorted(offered))}")
     if fitted:
         _check_fit_data(learner, fitter, sr_data)
+        if hasattr(regressor, "check_env"):
+            regressor.check_env(env)
+        if (sr_data.states == "grid" and not hasattr(learner, "fit_data")
+                and len(sr_data.counts) != env.n_states):  # (trajopt brings its own samples)
+            raise ConfigError(f"sr_data.counts = {list(sr_data.counts)} has {len(sr_data.counts)} entries; the "
+                              f"env has {env.n_states} state dimensions ({', '.join(env.state_names)})")
     if hasattr(deriver, "check_env"):
         deriver.check_env(env)
     n_steps = int(round(ev.t_sim / env.dt))

@@ -89,6 +89,14 @@ class TrajOptLearner(Learner):
         self.config = config
         self.dataset: TrajectoryDataset | None = None
 
+    def check_env(self, env) -> None:
+        """ConfigError now (before any optimisation) if trajopt.state_dims names no state of the env."""
+        dims = self.config.trajopt.state_dims
+        if dims is not None and any(d >= env.n_states for d in dims):
+            raise ConfigError(f"learner=trajopt: trajopt.state_dims = {list(dims)} is invalid for env="
+                              f"{env.plugin_name}: indices must be < {env.n_states} "
+                              f"(state {', '.join(env.state_names)})")
+
     def trajopt_config(self, env) -> TrajOptConfig:
         c = self.config
         N = c.horizon_max

@@ -200,6 +200,13 @@ class FuzzyBFRegressor(Regressor):
     def __init__(self, config: FuzzyBFConfig):
         self.config = config
 
+    def check_env(self, env) -> None:
+        """ConfigError now (before the learner runs) if ``counts`` does not fit the env's states."""
+        if len(self.config.counts) != env.n_states:
+            raise ConfigError(f"regressor=fuzzy_bf: counts = {list(self.config.counts)} has "
+                              f"{len(self.config.counts)} entries; the env has {env.n_states} state dimensions "
+                              f"({', '.join(env.state_names)})")
+
     def basis_for(self, data) -> TriangularBasis:
         cfg = self.config
         arrays = data.arrays

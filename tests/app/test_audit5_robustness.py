@@ -80,6 +80,11 @@ REFUSED = [
     # the Hybrid derivers need coverage flags, which only fitter=proxy attaches
     (["learner=fuzzy_vi", "~env/reward", "~setup", "deriver=hybrid", "regressor=sngp", "fitter=mse"],
      ["deriver=hybrid needs a V model with coverage", "fitter=mse"]),
+    # sizes that must match the env's state dimensions
+    ([*CLASSIC_SR, "fitter=mse", "sr_data.counts=[5]"], ["sr_data.counts = [5] has 1 entries", "2 state dimensions"]),
+    (["learner=fuzzy_vi", "~env/reward", "~setup", "deriver=baseline", "regressor=fuzzy_bf", "fitter=mse",
+      "regressor.counts=[5,5,5]"], ["regressor=fuzzy_bf: counts = [5, 5, 5] has 3 entries", "2 state dimensions"]),
+    (["deriver=baseline", "learner.trajopt.state_dims=[2]"], ["trajopt.state_dims = [2] is invalid", "< 2"]),
     # seeds: numpy refuses negative ones only when the stage starts
     (["seed=-1"], ["seed = -1 is invalid", ">= 0"]),
     (["learner_seed=-2"], ["learner_seed = -2 is invalid"]),
