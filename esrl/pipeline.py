@@ -264,6 +264,10 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
                         len(failed), ", ".join(sorted(set(failed))))
     metrics = summarize(p.env, sim.states, sim.rewards, runtimes=sim.runtimes, reference_returns=reference,
                         window=p.eval.success_steps, band=p.eval.success_band)
+    if reference is not None:
+        # which R_t^o exist: a failed optimisation's O_t is NaN and left out of O_m (counted here)
+        metrics["per_trajectory"]["reference_status"] = list(statuses)
+        metrics["aggregate"]["n_reference_failed"] = int(sum(s != "ok" for s in statuses))
     out = {
         "env": p.env.plugin_name,
         "learner": p.learner.plugin_name,

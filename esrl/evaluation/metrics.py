@@ -30,7 +30,7 @@ T_alg                   mean_j(t_alg^j / t_baseline^j) * 100 % (2.3); < 100 % is
 O_t                     R_t^o / R_t * 100 % with R_t^o the return of trajectory optimisation from the
                         same initial state (5.4.2); None when no reference returns are known.
 
-Division by zero in the ratios (``safe_ratio``): 0/0 = 1 (both reached the goal and stayed there:
+Division by zero in the ratios (``safe_ratio``): NaN in either operand gives NaN; 0/0 = 1 (both reached the goal and stayed there:
 equal), a/0 = +inf for a != 0 (the denominator is the best possible return, or a zero runtime).
 An infinite ratio makes the mean infinite; it is reported as inf (JSON "Infinity") rather than
 hidden. Positive returns break the convention; they are used as they are, with a warning.
@@ -120,7 +120,9 @@ def safe_ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         r = num / np.where(den == 0, 1.0, den)
     r = np.where(den == 0, np.where(num == 0, 1.0, np.inf), r)
-    return r
+    # an unknown numerator (a failed reference optimisation: R_t^o = NaN) stays unknown, also
+    # over a zero return (it must not become an infinite O_t)
+    return np.where(np.isnan(num) | np.isnan(den), np.nan, r)
 
 
 def _paired(a: Sequence[float], b: Sequence[float], what: str) -> tuple[np.ndarray, np.ndarray]:

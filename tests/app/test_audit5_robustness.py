@@ -144,3 +144,32 @@ def test_declared_fit_data_names_are_what_the_trajectory_data_set_builds():
     assert set(data.point_sets) | set(data.arrays) == set(TrajectoryDataset.FIT_DATA_NAMES)
     learner = esrl.make("learner", "trajopt")
     assert learner.fit_data_names() == TrajectoryDataset.FIT_DATA_NAMES
+
+
+# --- optimality references that failed -----------------------------------------------------------
+def test_failed_reference_gives_nan_optimality_even_over_a_zero_return():
+    # an episode that starts at the goal and stays there has return 0; without a reference
+    # (NaN) its O_t is unknown, not infinite (which would make O_m infinite)
+    o = M.optimality([0.0, -2.0, 0.0], [np.nan, np.nan, 0.0])
+    assert np.isnan(o[0]) and np.isnan(o[1]) and o[2] == 100.0
+    s = M.summarize(esrl.make("env", "pendulum"), np.zeros((2, 3, 2)), np.zeros((2, 2)),
+                    reference_returns=[np.nan, 0.0])
+    assert s["aggregate"]["mean_optimality_percent"] == 100.0
+
+
+def test_run_records_which_reference_optimisations_failed(tmp_path, monkeypatch):
+    import esrl.trajopt.sampler as sampler
+
+    def fake_reference_returns(env, x0s, n_steps, config=None, seed=0):
+        assert n_steps == 50 and len(x0s) == 4
+        return np.array([np.nan, -1.0, np.nan, -2.0]), ["goal_not_reached", "ok", "not_converged", "ok"]
+
+    monkeypatch.setattr(sampler, "reference_returns", fake_reference_returns)
+    m = pipeline.run(_cfg(*FAST, "eval.optimality=true"), tmp_path)
+    per, agg = m["per_trajectory"], m["aggregate"]
+    assert per["reference_status"] == ["goal_not_reached", "ok", "not_converged", "ok"]
+    assert agg["n_reference_failed"] == 2
+    R = per["return"]
+    assert np.isnan(per["optimality_percent"][0]) and np.isnan(per["optimality_percent"][2])
+    # O_m over the two defined O_t = R^o / R only
+    assert agg["mean_optimality_percent"] == pytest.approx(np.mean([100 * -1.0 / R[1], 100 * -2.0 / R[3]]))
