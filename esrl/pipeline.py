@@ -166,12 +166,11 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
     learn_cache = _stage_cache_path(cfg, "learn", {"env": _plain(cfg.env), "learner": learner_key},
                                     learner_seed=learner_seed)
     learned = _load_cached_dataset(learn_cache, p.learner) if learn_cache else None
+    store_learned = learn_cache is not None and learned is None
     if learned is not None:
         log.info("learner=%s: reusing the cached data set %s", p.learner.plugin_name, learn_cache)
     else:
         learned = p.learner.learn(p.env, learner_seed)
-        if learn_cache:
-            _store_cached_dataset(learn_cache, learned)
     timings["learn_s"] = time.perf_counter() - t0
     timings["learn_cpu_s"] = time.process_time() - c0
     model = learned.model
@@ -180,6 +179,8 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
     dataset = learned.info.get("dataset")
     if dataset is not None and hasattr(dataset, "save"):
         dataset.save(job_dir / "dataset.npz")  # the optimal transitions, kept even if a later stage fails
+    if store_learned:
+        _store_in_cache(_store_cached_dataset, learn_cache, learned)  # after the job's own copy
     sr_info = None
     if p.regressor is not None and not p.deriver.uses_fit:
         # e.g. fuzzy_baseline beside the proxy derivers of a chapter-3 sweep: the fit would be thrown away
@@ -202,7 +203,7 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
         else:
             model, timings["regress_s"], sr_info = fit_symbolic(p, model, seed, job_dir, cfg.output.save_model)
             if cache:
-                _store_cached_model(cache, model, sr_info)
+                _store_in_cache(_store_cached_model, cache, model, sr_info)
         # process CPU of the whole stage (the fit and the post-fit diagnostics; regress_s is the fit's wall time)
         timings["regress_cpu_s"] = time.process_time() - c0
 
@@ -255,7 +256,7 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
         else:
             reference, statuses = reference_returns(p.env, p.x0, p.n_steps, ref_cfg, seed=ref_seed)
             if ref_cache:
-                _store_cached_reference(ref_cache, reference, statuses)
+                _store_in_cache(_store_cached_reference, ref_cache, reference, statuses)
         timings["reference_s"] = time.perf_counter() - t0
         timings["reference_cpu_s"] = time.process_time() - c0
         failed = [s for s in statuses if s != "ok"]
@@ -370,6 +371,16 @@ def _stage_cache_path(cfg: DictConfig, stage: str, keys: dict, **extra: Any) -> 
 
     text = json.dumps({"stage": stage, **keys, **extra}, sort_keys=True, default=str)
     return Path(cfg.output.stage_cache_dir).expanduser() / f"{stage}-{hashlib.sha256(text.encode()).hexdigest()[:24]}"
+
+
+def _store_in_cache(store, path: Path, *args: Any) -> None:
+    """A shared cache is an optimisation: failing to write it (full disk, read-only or bad
+    directory) is logged and the run goes on with its own results."""
+    try:
+        store(path, *args)
+    except OSError as e:
+        log.warning("could not write the cache %s (%s: %s); the run goes on without it", path,
+                    type(e).__name__, e)
 
 
 def _load_cached_dataset(path: Path, learner: Any):

@@ -133,13 +133,7 @@ def test_declared_fit_data_names_are_what_the_trajectory_data_set_builds():
     from esrl.trajopt.sampler import TrajectoryDataset
 
     env = esrl.make("env", "pendulum")
-    # two hand-made trajectories of 2 and 1 steps (train, test); the values do not matter
-    S = np.array([[0.5, 0.0], [0.2, 0.0], [0.1, 0.0]])
-    ds = TrajectoryDataset(
-        states=S, actions=np.zeros((3, 1)), next_states=S * 0.5, rewards=-np.ones(3), step=np.array([0, 1, 0]),
-        trajectory=np.array([0, 0, 1]), traj_split=np.array([0, 1], dtype=np.int8), traj_x0=S[[0, 2]],
-        traj_horizon=np.array([2, 1]), traj_cost=np.array([2.0, 1.0]), traj_final=np.zeros((2, 2)),
-        failed_x0=np.zeros((0, 2)), failed_status=np.array([], dtype=str), gamma=0.9, dt=env.dt)
+    ds = _tiny_dataset(env)  # two hand-made trajectories of 2 and 1 steps (train, test)
     data = ds.fit_data(env, support="sobol", n_support=4)
     assert set(data.point_sets) | set(data.arrays) == set(TrajectoryDataset.FIT_DATA_NAMES)
     learner = esrl.make("learner", "trajopt")
@@ -173,3 +167,43 @@ def test_run_records_which_reference_optimisations_failed(tmp_path, monkeypatch)
     assert np.isnan(per["optimality_percent"][0]) and np.isnan(per["optimality_percent"][2])
     # O_m over the two defined O_t = R^o / R only
     assert agg["mean_optimality_percent"] == pytest.approx(np.mean([100 * -1.0 / R[1], 100 * -2.0 / R[3]]))
+
+
+# --- shared caches -------------------------------------------------------------------------------
+def _tiny_dataset(env):
+    from esrl.trajopt.sampler import TrajectoryDataset
+
+    S = np.array([[0.5, 0.0], [0.2, 0.0], [0.1, 0.0]])
+    return TrajectoryDataset(
+        states=S, actions=np.zeros((3, 1)), next_states=S * 0.5, rewards=-np.ones(3), step=np.array([0, 1, 0]),
+        trajectory=np.array([0, 0, 1]), traj_split=np.array([0, 1], dtype=np.int8), traj_x0=S[[0, 2]],
+        traj_horizon=np.array([2, 1]), traj_cost=np.array([2.0, 1.0]), traj_final=np.zeros((2, 2)),
+        failed_x0=np.zeros((0, 2)), failed_status=np.array([], dtype=str), gamma=0.95, dt=env.dt)
+
+
+def test_unwritable_stage_cache_does_not_lose_the_learned_data_set(tmp_path, monkeypatch, caplog):
+    # the cache directory cannot be created (its parent is a file): the job keeps its own copy of
+    # the data set and goes on (here into the regression, interrupted at once)
+    from esrl.learners.base import LearnResult
+    from esrl.learners.trajopt import TrajOptLearner
+
+    (tmp_path / "afile").write_text("not a directory")
+
+    def canned_learn(self, env, seed):
+        self.dataset = _tiny_dataset(env)
+        return LearnResult(model=None, info={"dataset": self.dataset})
+
+    def interrupted_fit(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(TrajOptLearner, "learn", canned_learn)
+    monkeypatch.setattr(pipeline, "fit_symbolic", interrupted_fit)
+    cfg = _cfg("deriver=baseline", "fitter=mse", "eval.n_initial_states=2", "output.progress_bar=false",
+               f"output.stage_cache_dir={tmp_path}/afile/cache", quick=False)
+    with pytest.raises(KeyboardInterrupt):
+        pipeline.run(cfg, tmp_path / "run")
+    from esrl.trajopt.sampler import TrajectoryDataset
+
+    back = TrajectoryDataset.load(tmp_path / "run" / "dataset.npz")
+    np.testing.assert_array_equal(back.states, _tiny_dataset(esrl.make("env", "pendulum")).states)
+    assert "could not write the cache" in caplog.text
