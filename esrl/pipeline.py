@@ -438,7 +438,7 @@ def _store_cached_reference(path: Path, returns: np.ndarray, statuses: list[str]
 
 def _model_cache_path(cfg: DictConfig, regressor: Any = None) -> Path | None:
     """``<output.model_cache_dir>/<digest>`` of what the fit depends on: env, learner, sr_data,
-    regressor, fitter and seed. A regressor whose kept model depends on the run's closed loop
+    regressor, fitter, seed and learner_seed (when set). A regressor whose kept model depends on the run's closed loop
     (``regressor.selects_closed_loop``, e.g. SNGP ``select: closed_loop``, which ranks its
     restarts by simulating the run's deriver) adds the deriver and the success test to the key,
     so that e.g. a fuzzy_baseline job never hands its selection to a raw job; every other key is
@@ -449,6 +449,8 @@ def _model_cache_path(cfg: DictConfig, regressor: Any = None) -> Path | None:
 
     keys = {k: _plain(cfg[k]) for k in ("env", "learner", "sr_data", "regressor", "fitter")}
     keys["seed"] = int(cfg.seed)
+    if cfg.get("learner_seed") is not None:  # the learner's data (e.g. trajopt samples) depend on it;
+        keys["learner_seed"] = int(cfg.learner_seed)  # only when set, so the older keys stay valid
     if getattr(regressor, "selects_closed_loop", False):
         keys["closed_loop"] = {"deriver": _plain(cfg.deriver),
                                "eval": {k: _plain(cfg.eval[k]) for k in ("t_sim", "success_steps", "success_band")}}

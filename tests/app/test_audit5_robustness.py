@@ -207,3 +207,16 @@ def test_unwritable_stage_cache_does_not_lose_the_learned_data_set(tmp_path, mon
     back = TrajectoryDataset.load(tmp_path / "run" / "dataset.npz")
     np.testing.assert_array_equal(back.states, _tiny_dataset(esrl.make("env", "pendulum")).states)
     assert "could not write the cache" in caplog.text
+
+
+def test_model_cache_key_depends_on_the_learner_seed(tmp_path):
+    # learner_seed picks the learner's data (trajopt: the sampled transitions); a fit on other
+    # data must not be reused, whichever job of a sweep ran first
+    base = ["fitter=mse", f"output.model_cache_dir={tmp_path}"]
+    k0 = pipeline._model_cache_path(_cfg(*base, "learner_seed=0", quick=False))
+    k1 = pipeline._model_cache_path(_cfg(*base, "learner_seed=1", quick=False))
+    assert k0 != k1
+    assert k0 == pipeline._model_cache_path(_cfg(*base, "learner_seed=0", quick=False))
+    # unset: the learner uses ``seed``, which is in the key already
+    assert pipeline._model_cache_path(_cfg(*base, "seed=0", quick=False)) != \
+        pipeline._model_cache_path(_cfg(*base, "seed=1", quick=False))
