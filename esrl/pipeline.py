@@ -96,6 +96,15 @@ def prepare(cfg: DictConfig) -> Prepared:
         _check_fit_data(learner, fitter, sr_data)
         if hasattr(regressor, "check_env"):
             regressor.check_env(env)
+        if hasattr(learner, "fit_data"):  # (trajopt) its own samples: the sampling keys would be ignored
+            from esrl.learners.dataset import SampleConfig
+
+            unused = [k for k in ("states", "counts", "n_states", "next_all", "order_tol")
+                      if getattr(sr_data, k) != getattr(SampleConfig(), k)]
+            if unused:  # a warning, not an error: a combo's sr_data may meet the ch5 learner
+                log.warning("sr_data.%s = %s is not used: learner=%s brings its own samples (only "
+                            "sr_data.support, n_support and seed apply)", ", sr_data.".join(unused),
+                            ", ".join(repr(getattr(sr_data, k)) for k in unused), learner.plugin_name)
         if (sr_data.states == "grid" and not hasattr(learner, "fit_data")
                 and len(sr_data.counts) != env.n_states):  # (trajopt brings its own samples)
             raise ConfigError(f"sr_data.counts = {list(sr_data.counts)} has {len(sr_data.counts)} entries; the "

@@ -96,6 +96,15 @@ class TrajOptLearner(Learner):
             raise ConfigError(f"learner=trajopt: trajopt.state_dims = {list(dims)} is invalid for env="
                               f"{env.plugin_name}: indices must be < {env.n_states} "
                               f"(state {', '.join(env.state_names)})")
+        # trajopt_config() replaces trajopt.horizon_max by the learner's N_max: a changed value
+        # would be ignored without a word
+        given, default = self.config.trajopt.horizon_max, TrajOptConfig().horizon_max
+        N = self.trajopt_config(env).horizon_max
+        if given != default and given != N:
+            raise ConfigError(f"learner=trajopt: trajopt.horizon_max = {given} is not used; the longest horizon "
+                              f"N_max is learner.horizon_max (now {self.config.horizon_max}"
+                              f"{': T_sim / dt = ' + str(N) if self.config.horizon_max == 0 else ''}): "
+                              f"set learner.horizon_max={given} instead")
 
     def trajopt_config(self, env) -> TrajOptConfig:
         c = self.config

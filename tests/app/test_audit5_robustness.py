@@ -85,6 +85,9 @@ REFUSED = [
     (["learner=fuzzy_vi", "~env/reward", "~setup", "deriver=baseline", "regressor=fuzzy_bf", "fitter=mse",
       "regressor.counts=[5,5,5]"], ["regressor=fuzzy_bf: counts = [5, 5, 5] has 3 entries", "2 state dimensions"]),
     (["deriver=baseline", "learner.trajopt.state_dims=[2]"], ["trajopt.state_dims = [2] is invalid", "< 2"]),
+    # a key that would be ignored: trajopt_config() replaces it by the learner's N_max
+    (["deriver=baseline", "learner.trajopt.horizon_max=100"],
+     ["trajopt.horizon_max = 100 is not used", "learner.horizon_max=100"]),
     # seeds: numpy refuses negative ones only when the stage starts
     (["seed=-1"], ["seed = -1 is invalid", ">= 0"]),
     (["learner_seed=-2"], ["learner_seed = -2 is invalid"]),
@@ -109,6 +112,7 @@ ACCEPTED = [
     ["learner=fuzzy_vi", "~env/reward", "~setup", "deriver=fuzzy_baseline", "regressor=sngp", "fitter=mse"],
     ["env=drone", "fitter=modeabc", "deriver=rspd"],  # the example
     ["deriver=qspd", "fitter=mse"],
+    ["deriver=baseline", "learner.horizon_max=100", "learner.trajopt.horizon_max=100"],
 ]
 
 
@@ -220,3 +224,15 @@ def test_model_cache_key_depends_on_the_learner_seed(tmp_path):
     # unset: the learner uses ``seed``, which is in the key already
     assert pipeline._model_cache_path(_cfg(*base, "seed=0", quick=False)) != \
         pipeline._model_cache_path(_cfg(*base, "seed=1", quick=False))
+
+
+def test_sampling_keys_ignored_by_the_trajopt_learner_are_reported(caplog):
+    import logging
+
+    with caplog.at_level(logging.WARNING, logger="esrl.pipeline"):
+        pipeline.prepare(_cfg("deriver=baseline", "sr_data.counts=[5,5]", quick=False))
+    assert "sr_data.counts = [5, 5] is not used: learner=trajopt" in caplog.text
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="esrl.pipeline"):
+        pipeline.prepare(_cfg("deriver=baseline", "sr_data.support=halton", "sr_data.n_support=20", quick=False))
+    assert "is not used" not in caplog.text
