@@ -179,7 +179,15 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
     if learned is not None:
         log.info("learner=%s: reusing the cached data set %s", p.learner.plugin_name, learn_cache)
     else:
-        learned = p.learner.learn(p.env, learner_seed)
+        try:
+            learned = p.learner.learn(p.env, learner_seed)
+        except KeyboardInterrupt as e:
+            partial = getattr(e, "dataset", None)  # e.g. trajopt: the trajectories finished so far
+            if partial is not None and hasattr(partial, "save"):
+                partial.save(job_dir / "dataset.partial.npz")
+                log.warning("learning interrupted; what it finished (an incomplete data set) is in %s",
+                            job_dir / "dataset.partial.npz")
+            raise
     timings["learn_s"] = time.perf_counter() - t0
     timings["learn_cpu_s"] = time.process_time() - c0
     model = learned.model

@@ -208,6 +208,15 @@ class TrajectoryDataset:
                 "mean_horizon": float(self.traj_horizon.mean()) if len(self.traj_horizon) else 0.0}
 
 
+class CollectInterrupted(KeyboardInterrupt):
+    """Ctrl-C during ``collect``: ``dataset`` holds the trajectories of the batches finished
+    before it (not a complete data set: its targets were not met)."""
+
+    def __init__(self, dataset: "TrajectoryDataset"):
+        super().__init__(f"trajectory sampling interrupted after {len(dataset.traj_horizon)} trajectories")
+        self.dataset = dataset
+
+
 @dataclass
 class CollectTargets:
     n_train_samples: int
@@ -254,25 +263,30 @@ def collect(env, cfg: TrajOptConfig, targets: CollectTargets, *, sampler: str = 
         return (len(test) >= targets.n_test_trajectories and
                 sum(t.horizon for t in test) >= targets.n_test_samples)
 
-    while not (train_full() and test_full()):
-        if drawn >= cap:
-            raise RuntimeError(f"trajopt: drew {drawn} initial states ({len(failed)} failed) without reaching "
-                               f"the targets (train {len(train)} trajectories / {sum(t.horizon for t in train)} "
-                               f"samples, test {len(test)} / {sum(t.horizon for t in test)})")
-        k = min(batch_size(env, cfg), cap - drawn, _states_wanted(train, test, targets, cfg.horizon_max))
-        x0s = quasi_random_states(env, k, sampler, seed, skip=drawn)
-        drawn += k
-        for t in optimize(env, x0s, cfg, rng):
-            if not t.ok:
-                failed.append(t)
-                continue
-            if not train_full():
-                train.append(t)
-            elif not test_full():
-                test.append(t)
-        log.info("trajopt: %d initial states, train %d traj / %d samples, test %d traj / %d samples, "
-                 "%d failed, %.1f s", drawn, len(train), sum(t.horizon for t in train), len(test),
-                 sum(t.horizon for t in test), len(failed), time.perf_counter() - t0)
+    try:
+        while not (train_full() and test_full()):
+            if drawn >= cap:
+                raise RuntimeError(f"trajopt: drew {drawn} initial states ({len(failed)} failed) without reaching "
+                                   f"the targets (train {len(train)} trajectories / {sum(t.horizon for t in train)} "
+                                   f"samples, test {len(test)} / {sum(t.horizon for t in test)})")
+            k = min(batch_size(env, cfg), cap - drawn, _states_wanted(train, test, targets, cfg.horizon_max))
+            x0s = quasi_random_states(env, k, sampler, seed, skip=drawn)
+            drawn += k
+            for t in optimize(env, x0s, cfg, rng):
+                if not t.ok:
+                    failed.append(t)
+                    continue
+                if not train_full():
+                    train.append(t)
+                elif not test_full():
+                    test.append(t)
+            log.info("trajopt: %d initial states, train %d traj / %d samples, test %d traj / %d samples, "
+                     "%d failed, %.1f s", drawn, len(train), sum(t.horizon for t in train), len(test),
+                     sum(t.horizon for t in test), len(failed), time.perf_counter() - t0)
+    except KeyboardInterrupt:  # keep the finished batches (a drone data set takes half an hour)
+        meta = {"sampler": sampler, "seed": seed, "initial_states_drawn": drawn, "interrupted": True,
+                "env": type(env).__name__, "horizon_search": cfg.horizon_search}
+        raise CollectInterrupted(TrajectoryDataset.from_trajectories(env, train, test, failed, gamma, meta)) from None
     meta = {"sampler": sampler, "seed": seed, "initial_states_drawn": drawn,
             "runtime_s": time.perf_counter() - t0, "env": type(env).__name__,
             "horizon_search": cfg.horizon_search}

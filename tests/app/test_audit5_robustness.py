@@ -236,3 +236,44 @@ def test_sampling_keys_ignored_by_the_trajopt_learner_are_reported(caplog):
     with caplog.at_level(logging.WARNING, logger="esrl.pipeline"):
         pipeline.prepare(_cfg("deriver=baseline", "sr_data.support=halton", "sr_data.n_support=20", quick=False))
     assert "is not used" not in caplog.text
+
+
+# --- Ctrl-C while sampling optimal trajectories --------------------------------------------------
+def _fake_optimize(env, batches_before_interrupt):
+    """optimize() stand-in: every state gives a verified-looking 2-step trajectory to the goal;
+    Ctrl-C arrives in call number ``batches_before_interrupt + 1``."""
+    from esrl.trajopt.horizon import Trajectory
+
+    calls = {"n": 0}
+
+    def optimize(env_, x0s, cfg, rng, horizon=None, search=True):
+        calls["n"] += 1
+        if calls["n"] > batches_before_interrupt:
+            raise KeyboardInterrupt
+        out = []
+        for x0 in x0s:
+            X = np.stack([x0, x0 / 2, np.zeros_like(x0)])
+            out.append(Trajectory(x0=x0.copy(), states=X, next_states=X[1:], actions=np.zeros((2, 1)),
+                                  rewards=np.array([-1.0, -0.5]), status="ok", horizon=2, cost=1.5))
+        return out
+
+    return optimize
+
+
+def test_interrupted_sampling_keeps_the_finished_trajectories(tmp_path, monkeypatch):
+    import esrl.trajopt.sampler as sampler
+    from esrl.trajopt.sampler import TrajectoryDataset
+
+    monkeypatch.setattr(sampler, "optimize", _fake_optimize(None, 1))
+    # batches of 3 states; the targets need more than the first batch gives (3 trajectories)
+    cfg = _cfg("deriver=baseline", "fitter=mse", "eval.n_initial_states=2", "output.progress_bar=false",
+               "learner.n_train_samples=40", "learner.n_train_trajectories=20", "learner.n_test_samples=4",
+               "learner.n_test_trajectories=2", "learner.trajopt.batch_states=3", quick=False)
+    with pytest.raises(KeyboardInterrupt):
+        pipeline.run(cfg, tmp_path)
+    assert not (tmp_path / "dataset.npz").exists()  # not a complete data set ...
+    part = TrajectoryDataset.load(tmp_path / "dataset.partial.npz")  # ... but what was finished
+    assert part.n_trajectories("train") == 3 and part.n_samples("train") == 6
+    assert part.meta["interrupted"] is True
+    x0 = sampler.quasi_random_states(esrl.make("env", "pendulum"), 3, "sobol", 0)
+    np.testing.assert_array_equal(part.traj_x0, x0)  # the first batch's initial states (learner_seed 0)
