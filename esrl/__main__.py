@@ -24,6 +24,7 @@ def _task(cfg) -> float | None:
             log.info("resume: %s already holds complete results for this config; skipped", job_dir)
             return done.get("aggregate", {}).get("mean_return")
     try:
+        _check_choices()
         out = run(cfg, job_dir)
     except ConfigError as e:
         # A bad configuration is the user's to fix: a clear message, no traceback.
@@ -40,6 +41,20 @@ def _task(cfg) -> float | None:
         return None
     agg = out.get("aggregate", {})
     return agg.get("mean_return")
+
+
+def _check_choices() -> None:
+    """A chosen bench/combo/experiment/setup/env/reward that does not exist is an error (Hydra
+    would skip the optional group silently)."""
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.hydra_config import HydraConfig
+
+    from esrl.pipeline import check_optional_choices
+
+    gh = GlobalHydra.instance()
+    if not gh.is_initialized():  # (a launcher that does not carry Hydra's state into its workers)
+        return
+    check_optional_choices(dict(HydraConfig.get().runtime.choices), gh.config_loader())
 
 
 def main() -> None:

@@ -125,6 +125,35 @@ def prepare(cfg: DictConfig) -> Prepared:
     return Prepared(cfg, env, learner, deriver, regressor, fitter, sr_data, ev, x0, n_steps)
 
 
+#: the ``optional`` groups of conf/config.yaml and the default choice that may be missing (the
+#: env has no chapter 5 reward / setting); any other choice of them must exist
+OPTIONAL_GROUPS = {"env/reward": "{env}_ch5", "setup": "{env}", "bench": None, "combo": None, "experiment": None}
+
+
+def check_optional_choices(choices: dict, config_loader) -> None:
+    """ConfigError for a chosen option of an ``optional`` group that does not exist.
+
+    Hydra skips a missing optional config without a word, so ``bench=table2_1/magmn5`` or
+    ``env/reward=pendulum_ch22`` would silently run the defaults. ``choices``: the
+    ``hydra.runtime.choices`` of the composed config; ``config_loader``: Hydra's (lists options)."""
+    env = choices.get("env")
+    for group, default in OPTIONAL_GROUPS.items():
+        choice = choices.get(group)
+        if choice is None or (default is not None and choice == default.format(env=env)):
+            continue
+        valid = _group_options(config_loader, group)
+        if str(choice) not in valid:
+            raise ConfigError(f"{group}={choice} does not exist; valid {group} options: {', '.join(valid)}")
+
+
+def _group_options(config_loader, group: str, prefix: str = "") -> list[str]:
+    """Every option of a config group, those of its subgroups as ``sub/option``."""
+    out = [prefix + o for o in config_loader.get_group_options(group)]
+    for sub in config_loader.list_groups(group):
+        out += _group_options(config_loader, f"{group}/{sub}", f"{prefix}{sub}/")
+    return out
+
+
 def _check_fit_data(learner, fitter, sr_data) -> None:
     """ConfigError now if the fitter needs point sets or arrays the learner's data will not have."""
     from esrl.learners.dataset import fit_data_names

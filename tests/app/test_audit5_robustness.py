@@ -277,3 +277,43 @@ def test_interrupted_sampling_keeps_the_finished_trajectories(tmp_path, monkeypa
     assert part.meta["interrupted"] is True
     x0 = sampler.quasi_random_states(esrl.make("env", "pendulum"), 3, "sobol", 0)
     np.testing.assert_array_equal(part.traj_x0, x0)  # the first batch's initial states (learner_seed 0)
+
+
+# --- optional config groups: Hydra skips a missing choice silently --------------------------------
+def _check_choices(*overrides):
+    GlobalHydra.instance().clear()
+    register_schema()
+    esrl.registry.load_all_plugins()
+    with initialize_config_module(config_module="esrl.conf", version_base="1.3"):
+        cfg = compose("config", overrides=list(overrides), return_hydra_config=True)
+        pipeline.check_optional_choices(dict(cfg.hydra.runtime.choices), GlobalHydra.instance().config_loader())
+
+
+@pytest.mark.parametrize("override,expected", [
+    ("bench=table2_1/magmn5", "table2_1/magman5"),
+    ("env/reward=pendulum_ch22", "pendulum_ch2"),
+    ("experiment=tabel5_3", "table5_3"),
+    ("combo=ch4/sngp_modeabcd", "ch4/sngp_modeabc"),
+    ("setup=pendulm", "pendulum"),
+])
+def test_a_missing_optional_choice_is_refused(override, expected):
+    group, choice = override.split("=")
+    with pytest.raises(ConfigError) as e:
+        _check_choices(override)
+    assert f"{group}={choice} does not exist" in str(e.value) and expected in str(e.value)
+
+
+@pytest.mark.parametrize("overrides", [
+    [], ["env=double_pendulum"],  # no chapter 5 reward / setting for it: the default may be missing
+    ["env/reward=quadratic"],  # a reward plugin of the ConfigStore
+    ["bench=table2_1/magman5"], ["experiment=table5_3"], ["combo=ch3/gproxy"], ["env=drone", "setup=drone"],
+])
+def test_existing_optional_choices_pass(overrides):
+    _check_choices(*overrides)
+
+
+def test_cli_refuses_a_misspelt_bench_before_any_work(esrl_cli):
+    res = esrl_cli("bench=table2_1/magmn5", *FAST[:2])
+    out = res.stdout + res.stderr
+    assert res.returncode == 2, out
+    assert "bench=table2_1/magmn5 does not exist" in out and "learning V" not in out
