@@ -216,6 +216,11 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
                 partial.save(job_dir / "dataset.partial.npz")
                 log.warning("learning interrupted; what it finished (an incomplete data set) is in %s",
                             job_dir / "dataset.partial.npz")
+            so_far = getattr(e, "model", None)  # e.g. approx_pi: V of the last complete iteration
+            if so_far is not None and cfg.output.save_model and hasattr(so_far, "save"):
+                so_far.save(job_dir / model_filename(so_far))
+                log.warning("learning interrupted; the V of the last complete iteration is in %s",
+                            job_dir / model_filename(so_far))
             raise
     timings["learn_s"] = time.perf_counter() - t0
     timings["learn_cpu_s"] = time.process_time() - c0

@@ -333,7 +333,11 @@ class ApproxLearner(Learner):
                 stop = "fit_failed"
                 break
             if res.info.get("stop") == "interrupted":  # Ctrl-C in the SNGP evolution: stop learning
-                raise KeyboardInterrupt(f"{self.plugin_name}: interrupted in iteration {k + 1}")
+                err = KeyboardInterrupt(f"{self.plugin_name}: interrupted in iteration {k + 1}")
+                if model is not None:  # V_k of the last complete iteration: the pipeline saves it
+                    model.actions = U
+                    err.model = model
+                raise err
             k += 1
             if not math.isfinite(float(res.fitness)):
                 # no usable model this time (e.g. every SNGP candidate infeasible, or LP time

@@ -317,3 +317,38 @@ def test_cli_refuses_a_misspelt_bench_before_any_work(esrl_cli):
     out = res.stdout + res.stderr
     assert res.returncode == 2, out
     assert "bench=table2_1/magmn5 does not exist" in out and "learning V" not in out
+
+
+def test_interrupted_approximate_iteration_keeps_the_last_complete_v(tmp_path, monkeypatch):
+    # Ctrl-C in the regression of iteration 3 of approx_pi: V_2 (the last complete iteration's
+    # model) is saved, with the action set
+    from esrl.learners.approx import ApproxLearner
+
+    real = ApproxLearner.make_regressor
+    calls = []
+
+    class InterruptedThird:
+        def __init__(self, inner):
+            self.inner = inner
+
+        def fit(self, data, fitter, seed, warm_start=None):
+            res = self.inner.fit(data, fitter, seed, warm_start=warm_start)
+            calls.append(res)
+            if len(calls) == 3:
+                res.info["stop"] = "interrupted"
+            return res
+
+    monkeypatch.setattr(ApproxLearner, "make_regressor", lambda self: InterruptedThird(real(self)))
+    cfg = _cfg("combo=ch4/approx_pi_bf_mse", "env.dt=0.05", "deriver=baseline", "learner.counts=[5,5]",
+               "learner.actions=[[-2,0,2]]", "learner.max_iterations=10", "learner.epsilon=1e-12",
+               "learner.regressor_config.counts=[5,5]", "eval.n_initial_states=2", "output.progress_bar=false",
+               "replicate=0", quick=False)
+    with pytest.raises(KeyboardInterrupt):
+        pipeline.run(cfg, tmp_path)
+    v2 = calls[1].model
+    path = tmp_path / pipeline.model_filename(v2)
+    saved = type(v2).load(path)
+    X = esrl.make("env", "pendulum").sample_initial_states(7, 0)
+    np.testing.assert_array_equal(saved.value(X), v2.value(X))
+    np.testing.assert_array_equal(saved.actions, [[-2.0], [0.0], [2.0]])
+    assert not (tmp_path / "metrics.json").exists()
