@@ -478,12 +478,13 @@ def _load_cached_reference(path: Path, n: int):
 
 
 def _store_cached_reference(path: Path, returns: np.ndarray, statuses: list[str]) -> None:
-    from esrl.io.atomic import write_json_atomic
+    from esrl.io.atomic import atomic_binary_file, write_json_atomic
 
     path.mkdir(parents=True, exist_ok=True)
-    tmp = path / "returns.tmp.npz"
-    np.savez(tmp, returns=np.asarray(returns, dtype=np.float64))
-    tmp.replace(path / "returns.npz")
+    # a unique temporary file: the first jobs of a sweep finish the same reference at about the
+    # same time, and a shared temporary name let their writes interleave
+    with atomic_binary_file(path / "returns.npz") as f:
+        np.savez(f, returns=np.asarray(returns, dtype=np.float64))
     write_json_atomic(path / "index.json", {"statuses": list(statuses)})  # last: marks complete
 
 

@@ -15,6 +15,7 @@ JSON conversion (``to_jsonable``):
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -115,6 +116,29 @@ def write_json_atomic(path: str | os.PathLike, obj: Any, *, indent: int | None =
         raise
     _fsync_directory(directory)
     return path
+
+
+@contextlib.contextmanager
+def atomic_binary_file(path: str | os.PathLike):
+    """``with atomic_binary_file(path) as f: ...``: ``f`` is a new temporary file (a unique name in
+    the target's directory) renamed over ``path`` when the block ends without an exception, so
+    concurrent writers and readers never see a half-written file (e.g. ``np.savez(f, ...)``)."""
+    path = Path(path)
+    directory = path.parent if str(path.parent) else Path(".")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
 
 
 def _fsync_directory(directory: Path) -> None:

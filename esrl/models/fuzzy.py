@@ -306,7 +306,10 @@ class FuzzyV(VModel):
         """Write to ``path``: JSON if it ends with ``.json``, else a numpy ``.npz``."""
         path = Path(path)
         if path.suffix == ".json":
-            path.write_text(json.dumps(self.to_dict()))
+            from esrl.io.atomic import atomic_binary_file
+
+            with atomic_binary_file(path) as fh:
+                fh.write(json.dumps(self.to_dict()).encode())
             return path
         arrays = {"format": np.array(_FORMAT), "low": self.basis.low, "high": self.basis.high,
                   "counts": self.basis.counts, "wrap_mask": self.basis.wrap_mask,
@@ -314,7 +317,9 @@ class FuzzyV(VModel):
                   "gamma": np.array(np.nan if self.gamma is None else self.gamma)}
         if self.actions is not None:
             arrays["actions"] = self.actions
-        with open(path, "wb") as fh:  # keep the exact name (np.savez would append .npz)
+        from esrl.io.atomic import atomic_binary_file
+
+        with atomic_binary_file(path) as fh:  # keep the exact name (np.savez would append .npz)
             np.savez(fh, **arrays)
         return path
 

@@ -152,7 +152,10 @@ class FuzzyBFV(FuzzyV):
         """Write to ``path``: JSON if it ends with ``.json``, else a numpy ``.npz`` (no pickle)."""
         path = Path(path)
         if path.suffix == ".json":
-            path.write_text(json.dumps(self.to_dict(), allow_nan=False))
+            from esrl.io.atomic import atomic_binary_file
+
+            with atomic_binary_file(path) as fh:
+                fh.write(json.dumps(self.to_dict(), allow_nan=False).encode())
             return path
         arrays = {"format": np.array(_FORMAT), "low": self.basis.low, "high": self.basis.high,
                   "counts": self.basis.counts, "wrap_mask": self.basis.wrap_mask,
@@ -160,7 +163,9 @@ class FuzzyBFV(FuzzyV):
                   "gamma": np.array(np.nan if self.gamma is None else self.gamma)}
         if self.actions is not None:
             arrays["actions"] = self.actions
-        with open(path, "wb") as fh:
+        from esrl.io.atomic import atomic_binary_file
+
+        with atomic_binary_file(path) as fh:  # (a shared model cache may be read meanwhile)
             np.savez(fh, **arrays)
         return path
 

@@ -352,3 +352,39 @@ def test_interrupted_approximate_iteration_keeps_the_last_complete_v(tmp_path, m
     np.testing.assert_array_equal(saved.value(X), v2.value(X))
     np.testing.assert_array_equal(saved.actions, [[-2.0], [0.0], [2.0]])
     assert not (tmp_path / "metrics.json").exists()
+
+
+# --- files shared between jobs are written atomically ------------------------------------------
+def test_reference_cache_and_fuzzy_models_are_written_through_unique_temporary_files(tmp_path, monkeypatch):
+    # two jobs storing the same reference at once used the same temporary file name; now every
+    # write goes to its own temporary file and is renamed over the target
+    import tempfile
+
+    from esrl.models.fuzzy import FuzzyV
+    from esrl.regressors.fuzzy_bf import FuzzyBFV
+
+    made = []
+    real = tempfile.mkstemp
+
+    def spy(*args, **kwargs):
+        fd, name = real(*args, **kwargs)
+        made.append(name)
+        return fd, name
+
+    monkeypatch.setattr(tempfile, "mkstemp", spy)
+    pipeline._store_cached_reference(tmp_path / "ref", np.array([-1.0, np.nan]), ["ok", "not_converged"])
+    pipeline._store_cached_reference(tmp_path / "ref", np.array([-2.0, np.nan]), ["ok", "not_converged"])
+    returns, statuses = pipeline._load_cached_reference(tmp_path / "ref", 2)
+    assert returns[0] == -2.0 and np.isnan(returns[1]) and statuses == ["ok", "not_converged"]
+    assert len([m for m in made if "returns.npz" in m]) == 2  # one temporary file per write
+    env = esrl.make("env", "pendulum")
+    v = esrl.make("learner", "fuzzy_vi", counts=[5, 5]).learn(env, 0).model
+    for name in ("v.npz", "v.json"):
+        v.save(tmp_path / name)
+        np.testing.assert_array_equal(FuzzyV.load(tmp_path / name).theta, v.theta)
+    assert len([m for m in made if ".v." in m]) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ref", "v.json", "v.npz"]  # no leftovers
+    bf = FuzzyBFV(v.basis, np.r_[0.0, v.theta], np.arange(v.basis.size), v.actions, v.gamma)
+    bf.save(tmp_path / "bf.npz")
+    np.testing.assert_array_equal(FuzzyBFV.load(tmp_path / "bf.npz").value(env.goal[None]), bf.value(env.goal[None]))
+    assert any(".bf.npz." in m for m in made)
