@@ -296,6 +296,10 @@ class RSPDDeriver(Deriver):
 
     def check_env(self, env) -> None:
         require_symbolic(env, "deriver=rspd")
+        dims = self.config.state_penalty_dims
+        if dims is not None and any(d >= env.n_states for d in dims):  # (BoxPenalty, built at bind, checks too late)
+            raise ConfigError(f"deriver=rspd: state_penalty_dims = {list(dims)} is invalid for env={env.plugin_name}: "
+                              f"valid state indices 0..{env.n_states - 1} ({', '.join(env.state_names)})")
 
     def bind(self, env, model) -> None:
         super().bind(env, model)

@@ -88,6 +88,8 @@ REFUSED = [
     # a key that would be ignored: trajopt_config() replaces it by the learner's N_max
     (["deriver=baseline", "learner.trajopt.horizon_max=100"],
      ["trajopt.horizon_max = 100 is not used", "learner.horizon_max=100"]),
+    (["deriver=rspd", "deriver.state_penalty=1", "deriver.state_penalty_dims=[5]"],
+     ["state_penalty_dims = [5] is invalid for env=pendulum", "0..1"]),
     # seeds: numpy refuses negative ones only when the stage starts
     (["seed=-1"], ["seed = -1 is invalid", ">= 0"]),
     (["learner_seed=-2"], ["learner_seed = -2 is invalid"]),
