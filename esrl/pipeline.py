@@ -121,6 +121,10 @@ def prepare(cfg: DictConfig) -> Prepared:
             raise ConfigError(f"eval.success_dims = {ev.success_dims} is invalid for env={env.plugin_name}: "
                               f"indices must be < {env.n_states} (state {', '.join(env.state_names)})")
         env.success_dims = tuple(ev.success_dims)  # this run's success test (every consumer reads the env)
+    if ev.optimality:  # R_t^o is computed after the simulation: refuse an env it cannot handle now
+        from esrl.derivers.model_step import require_symbolic
+
+        require_symbolic(env, "eval.optimality (the reference returns R^o of trajectory optimisation)")
     x0 = env.sample_initial_states(ev.n_initial_states, ev.initial_state_seed)
     return Prepared(cfg, env, learner, deriver, regressor, fitter, sr_data, ev, x0, n_steps)
 

@@ -90,7 +90,11 @@ class TrajOptLearner(Learner):
         self.dataset: TrajectoryDataset | None = None
 
     def check_env(self, env) -> None:
-        """ConfigError now (before any optimisation) if trajopt.state_dims names no state of the env."""
+        """ConfigError now (before any optimisation) if the env has no symbolic model or
+        trajopt.state_dims names no state of it."""
+        from esrl.derivers.model_step import require_symbolic
+
+        require_symbolic(env, "learner=trajopt")
         dims = self.config.trajopt.state_dims
         if dims is not None and any(d >= env.n_states for d in dims):
             raise ConfigError(f"learner=trajopt: trajopt.state_dims = {list(dims)} is invalid for env="

@@ -390,3 +390,17 @@ def test_reference_cache_and_fuzzy_models_are_written_through_unique_temporary_f
     bf.save(tmp_path / "bf.npz")
     np.testing.assert_array_equal(FuzzyBFV.load(tmp_path / "bf.npz").value(env.goal[None]), bf.value(env.goal[None]))
     assert any(".bf.npz." in m for m in made)
+
+
+def test_trajectory_optimisation_needs_a_symbolic_env_and_says_so_before_any_work(monkeypatch):
+    # an env without symbolic_dynamics (e.g. a third-party plugin): learner=trajopt and
+    # eval.optimality (run after the whole simulation) are refused at prepare
+    from esrl.envs.base import Env
+    from esrl.envs.pendulum import Pendulum
+
+    monkeypatch.setattr(Pendulum, "symbolic_dynamics", Env.symbolic_dynamics)
+    with pytest.raises(ConfigError, match="learner=trajopt needs the env's symbolic model"):
+        pipeline.prepare(_cfg("deriver=baseline", "fitter=mse", quick=False))
+    with pytest.raises(ConfigError, match="eval.optimality .* needs the env's symbolic model"):
+        pipeline.prepare(_cfg(*FAST, "eval.optimality=true"))
+    pipeline.prepare(_cfg(*FAST))  # without optimality the quick pipeline does not need it
