@@ -38,8 +38,11 @@ def job_dirs(root: Path) -> list[Path]:
 
 
 def reference_of(metrics: dict) -> np.ndarray | None:
-    """R_t^o = R_t O_t / 100 from the run's own per-trajectory numbers (NaN where it failed)."""
+    """R_t^o from the run's own per-trajectory numbers (NaN where it failed): ``reference_return``,
+    or for older runs R_t O_t / 100 (which loses R_t^o where R_t = 0)."""
     per = metrics.get("per_trajectory", {})
+    if per.get("reference_return") is not None:
+        return np.asarray([math.nan if r is None else float(r) for r in per["reference_return"]])
     if per.get("optimality_percent") is None:
         return None
     R = np.asarray([float(r) for r in per["return"]])
@@ -62,6 +65,11 @@ def reevaluate(job: Path, out: Path, overrides: list[str]) -> dict:
     metrics = summarize(p.env, sim.states, sim.rewards, runtimes=sim.runtimes,
                         reference_returns=reference_of(original), window=p.eval.success_steps,
                         band=p.eval.success_band)
+    for key in ("reference_status", "reference_return"):  # the same references as the original run
+        if key in original.get("per_trajectory", {}):
+            metrics["per_trajectory"][key] = original["per_trajectory"][key]
+    if "n_reference_failed" in original.get("aggregate", {}):
+        metrics["aggregate"]["n_reference_failed"] = original["aggregate"]["n_reference_failed"]
     result = {**original, **metrics, "reevaluated_from": str(job), "overrides": overrides,
               "timings": {**original.get("timings", {}), "simulate_s": elapsed}}
     (out / ".hydra").mkdir(parents=True, exist_ok=True)

@@ -323,6 +323,7 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
     if reference is not None:
         # which R_t^o exist: a failed optimisation's O_t is NaN and left out of O_m (counted here)
         metrics["per_trajectory"]["reference_status"] = list(statuses)
+        metrics["per_trajectory"]["reference_return"] = [float(r) for r in reference]  # R_t^o (NaN: failed)
         metrics["aggregate"]["n_reference_failed"] = int(sum(s != "ok" for s in statuses))
     out = {
         "env": p.env.plugin_name,

@@ -169,6 +169,7 @@ def test_run_records_which_reference_optimisations_failed(tmp_path, monkeypatch)
     per, agg = m["per_trajectory"], m["aggregate"]
     assert per["reference_status"] == ["goal_not_reached", "ok", "not_converged", "ok"]
     assert agg["n_reference_failed"] == 2
+    assert np.isnan(per["reference_return"][0]) and per["reference_return"][1] == -1.0
     R = per["return"]
     assert np.isnan(per["optimality_percent"][0]) and np.isnan(per["optimality_percent"][2])
     # O_m over the two defined O_t = R^o / R only
@@ -404,3 +405,19 @@ def test_trajectory_optimisation_needs_a_symbolic_env_and_says_so_before_any_wor
     with pytest.raises(ConfigError, match="eval.optimality .* needs the env's symbolic model"):
         pipeline.prepare(_cfg(*FAST, "eval.optimality=true"))
     pipeline.prepare(_cfg(*FAST))  # without optimality the quick pipeline does not need it
+
+
+def test_reevaluate_takes_the_stored_reference_returns():
+    # R^o = R O / 100 cannot recover R^o where R = 0 (O = inf); the stored R^o can
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "reevaluate.py"
+    spec = importlib.util.spec_from_file_location("reevaluate_audit5", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    old = {"per_trajectory": {"return": [0.0, -2.0], "optimality_percent": [float("inf"), 50.0]}}
+    ro = mod.reference_of(old)
+    assert np.isnan(ro[0]) and ro[1] == -1.0
+    new = {"per_trajectory": {**old["per_trajectory"], "reference_return": [-1.0, -1.0]}}
+    np.testing.assert_array_equal(mod.reference_of(new), [-1.0, -1.0])
