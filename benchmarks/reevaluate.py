@@ -47,7 +47,8 @@ def reference_of(metrics: dict) -> np.ndarray | None:
         return None
     R = np.asarray([float(r) for r in per["return"]])
     O = np.asarray([math.nan if o is None else float(o) for o in per["optimality_percent"]])
-    return R * O / 100.0
+    with np.errstate(invalid="ignore"):  # R = 0, O = inf: R^o unknown (NaN)
+        return R * O / 100.0
 
 
 def reevaluate(job: Path, out: Path, overrides: list[str]) -> dict:
