@@ -82,16 +82,21 @@ def prepare(cfg: DictConfig) -> Prepared:
         raise ConfigError(f"deriver={deriver.plugin_name} needs the learned numeric V, but learner="
                           f"{learner.plugin_name} produces only a data set; choose a learner that learns V "
                           f"(e.g. learner=fuzzy_vi) or another deriver")
+    if not produces_v and getattr(deriver, "needs_learned_actions", lambda: False)():
+        # the action set U comes with a learned numeric V (model.actions); trajopt learns none
+        raise ConfigError(f"deriver={deriver.plugin_name} needs the action set U, which comes with a learned V, "
+                          f"but learner={learner.plugin_name} learns none: set deriver.actions (one list of "
+                          f"values per action dimension, e.g. deriver.actions=[[-2.0,0.0,2.0]])")
     # A deriver that cannot use the learner's kind of V model is refused now, not mid-run.
     offered = getattr(regressor if fitted else learner, "model_capabilities", None)
     if offered is not None:
         offered = set(offered) | (set(getattr(fitter, "adds_capabilities", ())) if fitted else set())
         missing = set(deriver.requires) - offered
         if missing:
-            raise ConfigError(
-                f"deriver={deriver.plugin_name} needs a V model with {', '.join(sorted(missing))}; "
-                f"{'regressor=' + regressor.plugin_name + ' fitter=' + fitter.plugin_name if fitted else 'learner=' + learner.plugin_name}"
-                f" produces one with only {', '.join(sorted(offered))}")
+            source = (f"regressor={regressor.plugin_name} fitter={fitter.plugin_name}" if fitted
+                      else f"learner={learner.plugin_name}")
+            raise ConfigError(f"deriver={deriver.plugin_name} needs a V model with {', '.join(sorted(missing))}; "
+                              f"{source} produces one with only {', '.join(sorted(offered))}")
     if fitted:
         _check_fit_data(learner, fitter, sr_data)
         if hasattr(regressor, "check_env"):

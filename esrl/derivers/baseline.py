@@ -55,6 +55,10 @@ class BaselineDeriver(Deriver):
     def _override_actions(self, env) -> np.ndarray:
         return bellman.override_action_set(self.config.actions, env, "deriver=baseline")
 
+    def needs_learned_actions(self) -> bool:
+        """True when U comes from the learned V (``model.actions``): no ``actions`` override."""
+        return not self.config.actions
+
     def check_env(self, env) -> None:
         """Refuse an ``actions`` override that does not fit the env (before learning)."""
         if self.config.actions:

@@ -96,6 +96,10 @@ class _DiscreteSetDeriver(Deriver):
     def _override_actions(self, env) -> np.ndarray:
         return bellman.override_action_set(self.config.actions, env, f"deriver={self.plugin_name}")
 
+    def needs_learned_actions(self) -> bool:
+        """True when U comes from the learned V (``model.actions``): no ``actions`` override."""
+        return not self.config.actions
+
     def check_env(self, env) -> None:
         if self.config.actions:
             self._override_actions(env)
@@ -222,3 +226,6 @@ class HybridGridDeriver(HybridDeriver):
 
     def _decision_set(self, env, model) -> np.ndarray:
         return action_grid(env, self.config.grid_points)
+
+    def needs_learned_actions(self) -> bool:
+        return False  # decides over the grid A

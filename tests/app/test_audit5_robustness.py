@@ -15,6 +15,8 @@ from esrl.schema import register_schema
 
 from classic_cli import classic
 
+#: the Baseline after learner=trajopt (no learned V, so no learned action set U)
+BASELINE_U = ["deriver=baseline", "deriver.actions=[[-2.0,0.0,2.0]]"]
 FAST = ["eval.n_initial_states=4", "eval.t_sim=0.5", "learner.counts=[11,11]", "output.progress_bar=false"]
 
 
@@ -72,7 +74,11 @@ REFUSED = [
     ([*CLASSIC_SR, "fitter=horizon"], ["fitter=horizon needs test, test_lengths", "learner=fuzzy_vi"]),
     ([*CLASSIC_SR, "fitter=gproxy"], ["fitter=gproxy needs next_all", "sr_data.next_all=true"]),
     ([*CLASSIC_SR, "fitter=proxy"], ["fitter=proxy needs next_all, order", "sr_data.next_all=true"]),
-    (["deriver=baseline", "fitter=gproxy"], ["fitter=gproxy needs next_all, best_action", "learner=trajopt"]),
+    (["deriver=baseline", "deriver.actions=[[-2,0,2]]", "fitter=gproxy"],
+     ["fitter=gproxy needs next_all, best_action", "learner=trajopt"]),
+    # the action set U of the Baseline comes with a learned V: trajopt learns none
+    (["deriver=baseline", "fitter=mse"], ["deriver=baseline needs the action set U", "set deriver.actions"]),
+    (["deriver=raw", "fitter=mse"], ["deriver=raw needs the action set U"]),
     # a deriver that needs the learned numeric V after a learner that learns none
     (["deriver=fuzzy_baseline", "fitter=mse"], ["deriver=fuzzy_baseline needs the learned numeric V",
                                                 "learner=trajopt"]),
@@ -114,7 +120,9 @@ ACCEPTED = [
     ["learner=fuzzy_vi", "~env/reward", "~setup", "deriver=fuzzy_baseline", "regressor=sngp", "fitter=mse"],
     ["env=drone", "fitter=modeabc", "deriver=rspd"],  # the example
     ["deriver=qspd", "fitter=mse"],
-    ["deriver=baseline", "learner.horizon_max=100", "learner.trajopt.horizon_max=100"],
+    ["deriver=baseline", "deriver.actions=[[-2.0,0.0,2.0]]", "fitter=mse"],
+    ["deriver=grid", "fitter=mse"],
+    [*BASELINE_U, "learner.horizon_max=100", "learner.trajopt.horizon_max=100"],
 ]
 
 
@@ -205,8 +213,8 @@ def test_unwritable_stage_cache_does_not_lose_the_learned_data_set(tmp_path, mon
 
     monkeypatch.setattr(TrajOptLearner, "learn", canned_learn)
     monkeypatch.setattr(pipeline, "fit_symbolic", interrupted_fit)
-    cfg = _cfg("deriver=baseline", "fitter=mse", "eval.n_initial_states=2", "output.progress_bar=false",
-               f"output.stage_cache_dir={tmp_path}/afile/cache", quick=False)
+    cfg = _cfg(*BASELINE_U, "fitter=mse", "eval.n_initial_states=2",
+               "output.progress_bar=false", f"output.stage_cache_dir={tmp_path}/afile/cache", quick=False)
     with pytest.raises(KeyboardInterrupt):
         pipeline.run(cfg, tmp_path / "run")
     from esrl.trajopt.sampler import TrajectoryDataset
@@ -233,11 +241,11 @@ def test_sampling_keys_ignored_by_the_trajopt_learner_are_reported(caplog):
     import logging
 
     with caplog.at_level(logging.WARNING, logger="esrl.pipeline"):
-        pipeline.prepare(_cfg("deriver=baseline", "sr_data.counts=[5,5]", quick=False))
+        pipeline.prepare(_cfg(*BASELINE_U, "sr_data.counts=[5,5]", quick=False))
     assert "sr_data.counts = [5, 5] is not used: learner=trajopt" in caplog.text
     caplog.clear()
     with caplog.at_level(logging.WARNING, logger="esrl.pipeline"):
-        pipeline.prepare(_cfg("deriver=baseline", "sr_data.support=halton", "sr_data.n_support=20", quick=False))
+        pipeline.prepare(_cfg(*BASELINE_U, "sr_data.support=halton", "sr_data.n_support=20", quick=False))
     assert "is not used" not in caplog.text
 
 
@@ -269,7 +277,7 @@ def test_interrupted_sampling_keeps_the_finished_trajectories(tmp_path, monkeypa
 
     monkeypatch.setattr(sampler, "optimize", _fake_optimize(None, 1))
     # batches of 3 states; the targets need more than the first batch gives (3 trajectories)
-    cfg = _cfg("deriver=baseline", "fitter=mse", "eval.n_initial_states=2", "output.progress_bar=false",
+    cfg = _cfg(*BASELINE_U, "fitter=mse", "eval.n_initial_states=2", "output.progress_bar=false",
                "learner.n_train_samples=40", "learner.n_train_trajectories=20", "learner.n_test_samples=4",
                "learner.n_test_trajectories=2", "learner.trajopt.batch_states=3", quick=False)
     with pytest.raises(KeyboardInterrupt):
