@@ -1,6 +1,8 @@
 """Session 8 robustness audit (issue 5): in-process runs of the pipeline on tiny settings.
 
-Each test here failed before its fix (see docs/session8/robustness_audit.md)."""
+The tests of the defects found failed before their fixes (docs/session8/robustness_audit.md); the
+others pin behaviour the audit checked and found right (configs that must still be accepted, Ctrl-C
+during the simulation)."""
 import numpy as np
 import pytest
 from hydra import compose, initialize_config_module
