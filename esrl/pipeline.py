@@ -71,15 +71,7 @@ def prepare(cfg: DictConfig) -> Prepared:
         sr_data = _structured(SampleConfig, cfg.sr_data)
     if hasattr(learner, "check_env"):
         learner.check_env(env)
-    # A deriver that cannot use the learner's kind of V model is refused now, not mid-run.
-    offered = getattr(regressor if regressor is not None else learner, "model_capabilities", None)
-    if offered is not None:
-        missing = set(deriver.requires) - set(offered)
-        if missing:
-            raise ConfigError(
-                f"deriver={deriver.plugin_name} needs a V model with {', '.join(sorted(missing))}; "
-                f"{'regressor=' + regressor.plugin_name if regressor is not None else 'learner=' + learner.plugin_name}"
-                f" produces one with only {', '.join(sorted(offered))}")
+    check_deriver_model(deriver, learner, regressor, fitter)
     if hasattr(deriver, "check_env"):
         deriver.check_env(env)
     n_steps = int(round(ev.t_sim / env.dt))
@@ -94,6 +86,56 @@ def prepare(cfg: DictConfig) -> Prepared:
         env.success_dims = tuple(ev.success_dims)  # this run's success test (every consumer reads the env)
     x0 = env.sample_initial_states(ev.n_initial_states, ev.initial_state_seed)
     return Prepared(cfg, env, learner, deriver, regressor, fitter, sr_data, ev, x0, n_steps)
+
+
+#: what a V model capability is, and what provides it (the hints of the compose-time refusals)
+CAPABILITY_HINTS = {
+    "value": "V(x)",
+    "grad": "the gradient dV/dx (a symbolic V from regressor=sngp, or a fuzzy V)",
+    "coverage": "the coverage flags of the training samples (Algorithm 5), which fitter=proxy attaches",
+}
+
+
+def final_model_capabilities(deriver, learner, regressor, fitter) -> tuple[frozenset[str] | None, str]:
+    """(capabilities of the V model the deriver will be bound to, who produces it).
+
+    With a fit (a regressor, and a deriver that uses it): the regressor's model kind
+    (``model_capabilities``) plus what the fitter attaches (``adds_capabilities``, e.g. the proxy
+    fitter's coverage flags); None when the regressor does not declare its kind. Otherwise the
+    learner's model (``model_capabilities``; empty for a learner that produces no V)."""
+    if regressor is not None and getattr(deriver, "uses_fit", True):
+        caps = getattr(regressor, "model_capabilities", None)
+        who = f"regressor={regressor.plugin_name} fitter={fitter.plugin_name}"
+        if caps is None:
+            return None, who
+        return frozenset(caps) | frozenset(getattr(fitter, "adds_capabilities", ())), who
+    return frozenset(getattr(learner, "model_capabilities", ("value",))), f"learner={learner.plugin_name}"
+
+
+def check_deriver_model(deriver, learner, regressor, fitter) -> None:
+    """Refuse, before any computation, a deriver that cannot work with the V model the run will
+    produce (issue 4): a missing capability (QSPD/RSPD need a gradient, Hybrid the coverage flags),
+    the learner's numeric V that Hybrid falls back to, or the learned action set U that Baseline,
+    Raw and Hybrid maximise over (unless ``deriver.actions`` gives one)."""
+    name = f"deriver={deriver.plugin_name}"
+    offered, who = final_model_capabilities(deriver, learner, regressor, fitter)
+    if offered is not None:
+        missing = sorted(set(deriver.requires) - set(offered))
+        if not offered:
+            why = " (it uses the learned V as it is, without a fit)" if not getattr(deriver, "uses_fit", True) else ""
+            raise ConfigError(f"{name} needs a V model{why}; {who} produces none (use e.g. learner=fuzzy_vi)")
+        if missing:
+            need = "; ".join(f"{c}: {CAPABILITY_HINTS.get(c, c)}" for c in missing)
+            raise ConfigError(f"{name} needs a V model with {', '.join(missing)} ({need}); {who} produces one "
+                              f"with only {', '.join(sorted(offered))}")
+    learned_v = bool(getattr(learner, "model_capabilities", ("value",)))
+    if getattr(deriver, "needs_learned_v", False) and not learned_v:
+        raise ConfigError(f"{name} needs the numeric V learned by the learner (its RHS fallback, Algorithm 5); "
+                          f"learner={learner.plugin_name} learns none (use e.g. learner=fuzzy_vi)")
+    if getattr(deriver, "needs_action_set", False) and not learned_v:
+        raise ConfigError(f"{name} needs the action set U the V was learned on; learner={learner.plugin_name} "
+                          f"learns no V and so no U: set deriver.actions (values per action dimension, "
+                          f"e.g. [[-2, 0, 2]])")
 
 
 def _structured(schema, node):

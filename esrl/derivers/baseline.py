@@ -52,6 +52,11 @@ class BaselineDeriver(Deriver):
         super().__init__(config)
         self.actions: np.ndarray | None = None  # U (M, m) after bind
 
+    @property
+    def needs_action_set(self) -> bool:
+        """True when U comes from the V model (model.actions), i.e. no ``actions`` override."""
+        return not self.config.actions
+
     def _override_actions(self, env) -> np.ndarray:
         return bellman.override_action_set(self.config.actions, env, "deriver=baseline")
 

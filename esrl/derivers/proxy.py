@@ -93,6 +93,11 @@ class _DiscreteSetDeriver(Deriver):
         super().__init__(config)
         self.actions: np.ndarray | None = None
 
+    @property
+    def needs_action_set(self) -> bool:
+        """True when U comes from the V model (model.actions), i.e. no ``actions`` override."""
+        return not self.config.actions
+
     def _override_actions(self, env) -> np.ndarray:
         return bellman.override_action_set(self.config.actions, env, f"deriver={self.plugin_name}")
 
@@ -151,6 +156,8 @@ class HybridDeriver(_DiscreteSetDeriver):
     """Algorithm 5 over U: P where the nearest training sample is covered, else the numeric RHS."""
 
     requires = frozenset({"value", "coverage"})
+    #: the RHS fallback uses the numeric V the learner produced (model.fallback_model)
+    needs_learned_v = True
 
     def check_model(self, model) -> None:
         caps = set(getattr(model, "capabilities", ()))
@@ -209,6 +216,8 @@ class HybridDeriver(_DiscreteSetDeriver):
 @register("deriver", "hybridgrid", config=ProxyDeriverConfig)
 class HybridGridDeriver(HybridDeriver):
     """Algorithm 5 over the fine grid A (3.11) of ``grid_points`` values per action dimension."""
+
+    needs_action_set = False  # the grid A, not U
 
     def check_env(self, env) -> None:
         points = bellman.broadcast_per_dim(self.config.grid_points, env.n_actions,

@@ -59,6 +59,8 @@ class Fitter:
     needs: tuple[str, ...] = ("current",)
     #: arrays the fitter reads from FitData (no features are evaluated on them)
     needs_arrays: tuple[str, ...] = ()
+    #: capabilities the fitter adds to the fitted model (``annotate``), e.g. the proxy's coverage
+    adds_capabilities: frozenset[str] = frozenset()
 
     def __init__(self, config):
         self.config = config

@@ -84,6 +84,7 @@ class ProxyConfig:
 class ProxyFitter(Fitter):
     needs = ("next_all", "current", "goal")
     needs_arrays = ("order", "state_low", "state_high")
+    adds_capabilities = frozenset({"coverage"})  # annotate(): the flags C of Algorithm 5
 
     @property
     def who(self) -> str:

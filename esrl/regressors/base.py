@@ -20,5 +20,9 @@ class RegressionResult:
 
 
 class Regressor:
+    #: capabilities of the fitted models (VModel.capabilities), checked against the deriver when
+    #: the config is composed; None: not declared (not checked)
+    model_capabilities: frozenset[str] | None = None
+
     def fit(self, data, fitter, seed: int, warm_start: Any = None) -> RegressionResult:
         raise NotImplementedError

@@ -195,6 +195,8 @@ def _numbers(v: Any, where: str) -> np.ndarray:
 class FuzzyBFRegressor(Regressor):
     """Triangular basis functions on an equidistant grid as the features (thesis 4.2.1)."""
 
+    model_capabilities = FuzzyBFV.capabilities
+
     def __init__(self, config: FuzzyBFConfig):
         self.config = config
 

@@ -314,6 +314,9 @@ def prune_model(eng: Engine, tol: float) -> tuple[list[int], np.ndarray | None, 
 class SNGPRegressor(Regressor):
     """SNGP symbolic regression: ``fit(data, fitter, seed, warm_start=None)``."""
 
+    #: the fitted model is a SymbolicV (esrl.models.symbolic; the same set, a test checks it)
+    model_capabilities = frozenset({"value", "grad", "symbolic"})
+
     def __init__(self, config: SNGPConfig | None = None):
         self.config = config if config is not None else SNGPConfig()
 
