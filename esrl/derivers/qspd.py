@@ -480,10 +480,13 @@ def coarse_actions(lo, hi, points: int, design: str = "axes") -> np.ndarray:
     """Coarse candidate actions (P, m): see the module docstring (``"axes"``: linear in m)."""
     lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
     m = lo.size
-    levels = [np.unique(np.linspace(lo[j], hi[j], int(points))) for j in range(m)]
+    centre = 0.5 * (lo + hi)
+    # p levels with both bounds included; a single level is the centre (np.linspace would give
+    # the lower bound)
+    levels = [np.unique(np.linspace(lo[j], hi[j], int(points))) if points > 1 else centre[j:j + 1]
+              for j in range(m)]
     if design == "full":
         return bellman.action_product(levels)
-    centre = 0.5 * (lo + hi)
     rows = [centre]
     for j in range(m):
         for v in levels[j]:

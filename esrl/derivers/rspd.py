@@ -60,7 +60,8 @@ so an episode gets the same random plans whatever batch it is simulated in.
 Adaptive horizon (beyond the thesis; chapter 6 asks whether the horizon can be adaptive), with
 ``adaptive_horizon = true``: each trajectory starts with horizon H. At each step after the first,
 if the value of the new state did not drop, V(x_k) >= V(x_{k-1}) (hill climbing works with the
-current horizon), the horizon is shortened by one, down to ``min_horizon``; if the value dropped,
+current horizon), the horizon is shortened by one, down to ``min_horizon`` (capped at H: the pipeline may
+lower H to the fitted model's horizon after the config was checked); if the value dropped,
 the horizon is reset to H. New plans are made with the current horizon; a cached plan keeps its
 own length.
 """
@@ -351,7 +352,8 @@ class RSPDDeriver(Deriver):
             v_now = np.asarray(self.model.value(X), dtype=np.float64).reshape(K)
             if self._v_prev is not None:
                 rising = v_now >= self._v_prev
-                self.horizons = np.where(rising, np.maximum(c.min_horizon, self.horizons - 1), H)
+                hmin = min(c.min_horizon, H)  # H may be the model's, set after min_horizon <= horizon was checked
+                self.horizons = np.where(rising, np.maximum(hmin, self.horizons - 1), H)
             self._v_prev = v_now
         h = self.horizons.copy()
         ar = np.arange(K)
