@@ -182,12 +182,45 @@ class _Fused:
         self._jac = compile_stacked(args, list(f) + list(f.jacobian(sym.x)) + list(f.jacobian(sym.u)))
 
     @staticmethod
-    def ops(sym, method: str) -> int:
-        """Operations of the cse'd one-period step expression (the selection criterion)."""
+    def _cse_ops(exprs) -> int:
         import sympy
 
-        subs, red = sympy.cse(list(sym.step_expr(method)))
+        subs, red = sympy.cse(list(exprs))
         return int(sum(sympy.count_ops(e) for _, e in subs) + sum(sympy.count_ops(e) for e in red))
+
+    @staticmethod
+    def ops(sym, method: str) -> int:
+        """Operations of the cse'd one-period step expression (the selection criterion)."""
+        return _Fused._cse_ops(sym.step_expr(method))
+
+    @staticmethod
+    def one_substep(sym, method: str) -> list:
+        """The sympy expressions of a single Euler / RK4 substep of h = dt / substeps (the stages
+        substituted into F, as ``env.symbolic.euler_step`` / ``rk4_step`` build each substep)."""
+        import sympy
+
+        h = sympy.Float(sym.h)
+        xs = list(sym.x)
+        if method == "euler":
+            return [a + h * b for a, b in zip(xs, sym._F_at(xs))]
+        h2, h6 = sympy.Float(sym.h / 2), sympy.Float(sym.h / 6)
+        k1 = sym._F_at(xs)
+        k2 = sym._F_at([a + h2 * k for a, k in zip(xs, k1)])
+        k3 = sym._F_at([a + h2 * k for a, k in zip(xs, k2)])
+        k4 = sym._F_at([a + h * k for a, k in zip(xs, k3)])
+        return [a + h6 * (p + 2 * q + 2 * r + s) for a, p, q, r, s in zip(xs, k1, k2, k3, k4)]
+
+    @staticmethod
+    def ops_within(sym, method: str, limit: int) -> bool:
+        """``ops(sym, method) <= limit``, without the cse of a long composed expression when a cheap
+        lower bound exceeds the limit already: substeps x the operations of one substep (every
+        substep of the composition repeats them on other arguments). Why: that cse grows much
+        faster than the expression (RK4, 1 / 2 / 3 substeps: pendulum 41 / 113 / 217 operations in
+        0.2 / 0.3 / 0.6 s, magman 124 / 403 / 848 in 0.4 / 2.2 / 60 s, the double pendulum's
+        2 substeps did not finish in 4 minutes), and the choice is only a speed path."""
+        if sym.substeps > 1 and sym.substeps * _Fused._cse_ops(_Fused.one_substep(sym, method)) > limit:
+            return False
+        return _Fused.ops(sym, method) <= limit
 
     def _wrap_rows(self, out: np.ndarray) -> None:
         """Wrap the wrapped dims' rows of ``out`` in place, as ``ModelStep._wrap`` (the same
@@ -231,7 +264,7 @@ class ModelStep:
             raise ValueError(f"fused = {fused!r} is invalid: must be None (automatic), True or False")
         if fused is None:
             fused = (self.method in FUSED_METHODS and self.n <= FUSED_MAX_STATES
-                     and _Fused.ops(self.sym, self.method) <= FUSED_MAX_OPS)
+                     and _Fused.ops_within(self.sym, self.method, FUSED_MAX_OPS))
         self._fused = _Fused(self.sym, self.method, self._wrap_idx) if fused else None
         rf = getattr(env, "reward_fn", None)
         self._reward_grad = rf.gradients if rf is not None and hasattr(rf, "gradients") else self.sym.reward_gradients

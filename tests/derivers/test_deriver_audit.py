@@ -235,3 +235,35 @@ def test_hybridgrid_default_grid_in_two_action_dims():
     # grid steps 0.06 and 0.4: the actions (0.12, -2.2) and (0.54, 0.6) to the peaks are grid points
     np.testing.assert_allclose(u, [[0.12, -2.2], [0.54, 0.6]], atol=1e-12)
     assert d.last_covered.tolist() == [True, False]
+
+
+# --------------------------------------------------------------------------------------- model step
+def test_fused_selection_with_substeps_is_fast_and_exact():
+    """The fused-path choice for env.substeps > 1 no longer runs the cse of the composed RK4
+    expression when substeps x the operations of one substep exceed the limit (the double
+    pendulum with 2 substeps took minutes in ModelStep(...) before); the prediction stays the
+    stage-wise RK4 step with exact Jacobians."""
+    import time
+
+    import sympy
+
+    from esrl.derivers.model_step import FUSED_MAX_OPS, _Fused
+
+    env1 = esrl.make("env", "pendulum")
+    for method in ("euler", "rk4"):  # one substep: the same expressions as env.symbolic builds
+        one = _Fused.one_substep(env1.symbolic, method)
+        assert all(sympy.simplify(a - b) == 0 for a, b in zip(one, env1.symbolic.step_expr(method)))
+    env2 = esrl.make("env", "pendulum", substeps=2)  # the bound is below the composed count
+    assert 2 * _Fused._cse_ops(_Fused.one_substep(env2.symbolic, "rk4")) <= _Fused.ops(env2.symbolic, "rk4")
+    env = esrl.make("env", "double_pendulum", substeps=2)
+    t = time.perf_counter()
+    ms = ModelStep(env, "rk4")
+    assert time.perf_counter() - t < 20.0 and ms._fused is None
+    assert not _Fused.ops_within(env.symbolic, "rk4", FUSED_MAX_OPS)
+    X = env.sample_initial_states(3, 0)
+    U = np.random.default_rng(0).uniform(env.action_low, env.action_high, (3, 2))
+    np.testing.assert_allclose(ms.step(X, U), env.step(X, U), rtol=0, atol=1e-12)
+    _, _, Ju = ms.step_jac(X, U)
+    e = 1e-6
+    Jfd = np.stack([(ms.step(X, U + e * np.eye(2)[j]) - ms.step(X, U - e * np.eye(2)[j])) / (2 * e) for j in range(2)], -1)
+    np.testing.assert_allclose(Ju, Jfd, rtol=1e-6, atol=1e-8 * np.abs(Jfd).max())
