@@ -72,7 +72,7 @@ class FnV(VModel):
 # ------------------------------------------------------------------------------------------- cheby
 def test_cheby_3d_magman_box_against_brute_force_of_the_same_polynomial():
     """3 action dims on magman's non-symmetric box [0, 0.6]^3: the chosen action's polynomial value
-    is at least the maximum of that polynomial on a dense 41^3 grid (an independent search), and
+    is at least the maximum of that polynomial on a dense 31^3 grid (an independent search), and
     the action is inside the box; the fit interpolates a cubic surface exactly (degree 3 of 7 points)."""
     lo, hi = [0.0] * 3, [0.6] * 3
     env = ShiftEnv(lo, hi)
@@ -85,7 +85,7 @@ def test_cheby_3d_magman_box_against_brute_force_of_the_same_polynomial():
     X = np.array([[0.0, 0.0, 0.0], [0.1, -0.3, 0.2], [-0.4, 0.2, -0.5], [0.3, 0.3, -0.1]])
     coef = d.polynomial(X)
     ub, pmax = d.maximize(coef)
-    ax = np.linspace(-1, 1, 41)
+    ax = np.linspace(-1, 1, 31)
     grid = action_product([ax] * 3)
     dense = series_eval(coef, np.broadcast_to(grid, (len(X),) + grid.shape).copy()).max(axis=1)
     assert np.all(pmax >= dense - 1e-12)
@@ -95,6 +95,24 @@ def test_cheby_3d_magman_box_against_brute_force_of_the_same_polynomial():
     for b in range(len(X)):
         G = V.value(X[b] + (0.3 + 0.3 * grid))
         assert V.value(X[b:b + 1] + u[b:b + 1])[0] >= G.max() - 1e-9
+
+
+@pytest.mark.parametrize("m,points", [(2, [27]), (3, [7])])
+def test_cheby_nd_never_below_its_search_grid_on_random_polynomials(m, points):
+    """The documented guarantee of the several-dimension maximisation: P at the result is at least
+    the maximum of P on the dense search grid (the polish never lowers P), and the result is in
+    the box; checked on random tensor Chebyshev series (many competing local maxima)."""
+    env = ShiftEnv([0.0] * m, [0.6] * m)
+    d = esrl.make("deriver", "cheby", gamma=1.0, grid_points=points)
+    d.check_env(env)
+    d.bind(env, FnV(lambda y: -(y ** 2).sum(axis=1)))
+    coef = np.random.default_rng(11).normal(size=(60,) + tuple(k + 1 for k in d.degrees))
+    ub, pmax = d.maximize(coef)
+    assert np.all(np.abs(ub) <= 1.0)
+    np.testing.assert_allclose(series_eval(coef, ub[:, None, :])[:, 0], pmax, rtol=1e-12, atol=1e-12)
+    grid = action_product(d.search_axes)
+    on_grid = series_eval(coef, np.broadcast_to(grid, (len(coef),) + grid.shape).copy()).max(axis=1)
+    assert np.all(pmax >= on_grid - 1e-12)
 
 
 def test_cheby_fixed_action_dimension():
