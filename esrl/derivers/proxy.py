@@ -93,12 +93,13 @@ class _DiscreteSetDeriver(Deriver):
         super().__init__(config)
         self.actions: np.ndarray | None = None
 
+    @property
+    def needs_action_set(self) -> bool:
+        """True when U comes from the V model (model.actions), i.e. no ``actions`` override."""
+        return not self.config.actions
+
     def _override_actions(self, env) -> np.ndarray:
         return bellman.override_action_set(self.config.actions, env, f"deriver={self.plugin_name}")
-
-    def needs_learned_actions(self) -> bool:
-        """True when U comes from the learned V (``model.actions``): no ``actions`` override."""
-        return not self.config.actions
 
     def check_env(self, env) -> None:
         if self.config.actions:
@@ -155,7 +156,8 @@ class HybridDeriver(_DiscreteSetDeriver):
     """Algorithm 5 over U: P where the nearest training sample is covered, else the numeric RHS."""
 
     requires = frozenset({"value", "coverage"})
-    uses_learned_v = True  # falls back to the learned numeric V (model.fallback_model)
+    #: the RHS fallback uses the numeric V the learner produced (model.fallback_model)
+    needs_learned_v = True
 
     def check_model(self, model) -> None:
         caps = set(getattr(model, "capabilities", ()))
@@ -215,6 +217,8 @@ class HybridDeriver(_DiscreteSetDeriver):
 class HybridGridDeriver(HybridDeriver):
     """Algorithm 5 over the fine grid A (3.11) of ``grid_points`` values per action dimension."""
 
+    needs_action_set = False  # the grid A, not U
+
     def check_env(self, env) -> None:
         points = bellman.broadcast_per_dim(self.config.grid_points, env.n_actions,
                                            "deriver=hybridgrid: grid_points")
@@ -226,6 +230,3 @@ class HybridGridDeriver(HybridDeriver):
 
     def _decision_set(self, env, model) -> np.ndarray:
         return action_grid(env, self.config.grid_points)
-
-    def needs_learned_actions(self) -> bool:
-        return False  # decides over the grid A

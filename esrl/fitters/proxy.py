@@ -86,6 +86,7 @@ class ProxyFitter(Fitter):
     #: ``annotate`` adds these to the fitted model's capabilities (the Hybrid derivers need them)
     adds_capabilities = frozenset({"coverage"})
     needs_arrays = ("order", "state_low", "state_high")
+    adds_capabilities = frozenset({"coverage"})  # annotate(): the flags C of Algorithm 5
 
     @property
     def who(self) -> str:

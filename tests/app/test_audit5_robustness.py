@@ -82,9 +82,9 @@ REFUSED = [
     (["deriver=baseline", "fitter=mse"], ["deriver=baseline needs the action set U", "set deriver.actions"]),
     (["deriver=raw", "fitter=mse"], ["deriver=raw needs the action set U"]),
     # a deriver that needs the learned numeric V after a learner that learns none
-    (["deriver=fuzzy_baseline", "fitter=mse"], ["deriver=fuzzy_baseline needs the learned numeric V",
-                                                "learner=trajopt"]),
-    (["deriver=hybrid", "fitter=proxy"], ["deriver=hybrid needs the learned numeric V"]),
+    (["deriver=fuzzy_baseline", "fitter=mse"], ["deriver=fuzzy_baseline needs a V model",
+                                                "learner=trajopt produces none"]),
+    (["deriver=hybrid", "fitter=proxy"], ["deriver=hybrid needs the numeric V learned by the learner"]),
     # the Hybrid derivers need coverage flags, which only fitter=proxy attaches
     (["learner=fuzzy_vi", "~env/reward", "~setup", "deriver=hybrid", "regressor=sngp", "fitter=mse"],
      ["deriver=hybrid needs a V model with coverage", "fitter=mse"]),
