@@ -44,8 +44,8 @@ def test_refused_at_compose(overrides, match):
 
 
 @pytest.mark.parametrize("overrides", [
-    ["learner=fuzzy_vi", "fitter=proxy", "deriver=hybrid"],
-    ["learner=fuzzy_vi", "fitter=proxy", "deriver=hybridgrid"],
+    ["learner=fuzzy_vi", "fitter=proxy", "sr_data.next_all=true", "deriver=hybrid"],
+    ["learner=fuzzy_vi", "fitter=proxy", "sr_data.next_all=true", "deriver=hybridgrid"],
     ["learner=fuzzy_vi", "~regressor", "~fitter", "deriver=qspd"],  # the fuzzy V has a gradient
     ["learner=fuzzy_vi", "regressor=fuzzy_bf", "fitter=mse", "deriver=rspd"],
     ["learner=fuzzy_vi", "fitter=mse", "deriver=fuzzy_baseline"],  # uses the learner's V, no fit
