@@ -95,43 +95,35 @@ def write_json_atomic(path: str | os.PathLike, obj: Any, *, indent: int | None =
     """
     path = Path(path)
     text = json.dumps(to_jsonable(obj), indent=indent, sort_keys=sort_keys, allow_nan=False) + "\n"
-    directory = path.parent if str(path.parent) else Path(".")
-    try:
-        mode = path.stat().st_mode & 0o7777
-    except FileNotFoundError:
-        mode = 0o644
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, mode)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    _fsync_directory(directory)
+    with atomic_file(path, "w", keep_permissions=True) as f:
+        f.write(text)
+    _fsync_directory(path.parent if str(path.parent) else Path("."))
     return path
 
 
 @contextlib.contextmanager
-def atomic_binary_file(path: str | os.PathLike):
-    """``with atomic_binary_file(path) as f: ...``: ``f`` is a new temporary file (a unique name in
-    the target's directory) renamed over ``path`` when the block ends without an exception, so
-    concurrent writers and readers never see a half-written file (e.g. ``np.savez(f, ...)``)."""
+def atomic_file(path: str | os.PathLike, mode: str = "wb", keep_permissions: bool = False):
+    """``with atomic_file(path) as f: ...``: ``f`` is a new temporary file (a unique name in the
+    target's directory, opened with ``mode``: "wb", or "w" for UTF-8 text), fsynced and renamed
+    over ``path`` when the block ends without an exception, so concurrent writers and readers never
+    see a half-written file (e.g. ``np.savez(f, ...)``). On an exception the temporary file is
+    removed and ``path`` is untouched. The file gets mode 0o644, or the old file's permissions
+    with ``keep_permissions``."""
     path = Path(path)
     directory = path.parent if str(path.parent) else Path(".")
+    perm = 0o644
+    if keep_permissions:
+        try:
+            perm = path.stat().st_mode & 0o7777
+        except FileNotFoundError:
+            pass
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
     try:
-        with os.fdopen(fd, "wb") as f:
+        with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as f:
             yield f
             f.flush()
             os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
+        os.chmod(tmp, perm)
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -139,6 +131,11 @@ def atomic_binary_file(path: str | os.PathLike):
         except FileNotFoundError:
             pass
         raise
+
+
+def atomic_binary_file(path: str | os.PathLike):
+    """``atomic_file(path, "wb")``."""
+    return atomic_file(path, "wb")
 
 
 def _fsync_directory(directory: Path) -> None:

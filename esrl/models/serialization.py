@@ -43,13 +43,12 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from esrl.io.atomic import decode_nonfinite, to_jsonable
+from esrl.io.atomic import atomic_file, decode_nonfinite, to_jsonable
 from esrl.models import functions
 from esrl.models.expression import _BENT_RE, _NAME_RE, MAX_ARITY, ExpressionGraph, lookup_primitive
 
@@ -118,27 +117,11 @@ def _dumps(d: dict[str, Any]) -> str:
     return "{\n" + ",\n".join(parts) + "\n}\n"
 
 
-def _write_text_atomic(path: Path, text: str) -> None:
-    directory = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
 def save_symbolic_v(model, path: str | os.PathLike) -> Path:
     path = Path(path)
-    _write_text_atomic(path, _dumps(symbolic_v_to_dict(model)))
+    text = _dumps(symbolic_v_to_dict(model))  # complete before the file system is touched
+    with atomic_file(path, "w") as f:
+        f.write(text)
     return path
 
 

@@ -458,18 +458,17 @@ def _rk4_lines(n: int, m: int, substeps: int, indent: str) -> list[str]:
     I = indent
     xs = ", ".join(f"x{i}" for i in range(n))
     us = ", ".join(f"u{a}" for a in range(m))
+    ss = ", ".join(f"s{i}" for i in range(n))
     L = []
     for _ in range(substeps):
         L.append(f"{I}a_ = f(*P, {xs}, {us})")  # k1
         L += [f"{I}acc{i} = a_[{i}]" for i in range(n)]
         L += [f"{I}s{i} = acc{i} * h05 + x{i}" for i in range(n)]
-        L.append(f"{I}k_ = f(*P, {', '.join(f's{i}' for i in range(n))}, {us})")  # k2
-        L += [f"{I}s{i} = k_[{i}] * h05 + x{i}" for i in range(n)]
-        L += [f"{I}acc{i} = acc{i} + k_[{i}] * 2.0" for i in range(n)]
-        L.append(f"{I}k_ = f(*P, {', '.join(f's{i}' for i in range(n))}, {us})")  # k3
-        L += [f"{I}s{i} = k_[{i}] * h + x{i}" for i in range(n)]
-        L += [f"{I}acc{i} = acc{i} + k_[{i}] * 2.0" for i in range(n)]
-        L.append(f"{I}k_ = f(*P, {', '.join(f's{i}' for i in range(n))}, {us})")  # k4
+        for step in ("h05", "h"):  # k2 (its stage point for k3), then k3 (for k4)
+            L.append(f"{I}k_ = f(*P, {ss}, {us})")
+            L += [f"{I}s{i} = k_[{i}] * {step} + x{i}" for i in range(n)]
+            L += [f"{I}acc{i} = acc{i} + k_[{i}] * 2.0" for i in range(n)]
+        L.append(f"{I}k_ = f(*P, {ss}, {us})")  # k4
         L += [f"{I}acc{i} = acc{i} + k_[{i}]" for i in range(n)]
         L += [f"{I}x{i} = acc{i} * h6 + x{i}" for i in range(n)]
     return L

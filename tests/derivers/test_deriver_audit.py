@@ -13,28 +13,7 @@ from esrl.derivers.qspd import DecisionObjective, coarse_actions, rhs_value
 from esrl.envs.base import Env
 from esrl.models.base import VModel
 from esrl.pipeline import model_horizon
-
-
-class QuadV(VModel):
-    """V(x) = -(x - g)^T W (x - g), angles of ``wrap`` wrapped; with its exact gradient."""
-
-    capabilities = frozenset({"value", "grad", "symbolic"})
-
-    def __init__(self, W, g, wrap=None):
-        self.W, self.g, self.wrap = np.atleast_2d(np.asarray(W, float)), np.asarray(g, float), wrap
-
-    def _d(self, x):
-        d = np.atleast_2d(np.asarray(x, float)) - self.g
-        if self.wrap is not None:
-            d[:, self.wrap] = (d[:, self.wrap] + np.pi) % (2 * np.pi) - np.pi
-        return d
-
-    def value(self, x):
-        d = self._d(x)
-        return -np.einsum("bi,ij,bj->b", d, self.W, d)
-
-    def grad(self, x):
-        return -self._d(x) @ (self.W + self.W.T)
+from quadratic_v import QuadV
 
 
 class ShiftEnv(Env):

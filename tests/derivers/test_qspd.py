@@ -11,36 +11,7 @@ from esrl.derivers.model_step import ModelStep
 from esrl.derivers.qspd import coarse_actions, maximize_box, rhs_value, rhs_value_and_grad
 from esrl.envs.base import Env, EnvConfig
 from esrl.envs.rewards import RewardConfig
-from esrl.models.base import VModel
-
-
-class QuadV(VModel):
-    """V(x) = -(x - g)^T W (x - g) (wrapped dims taken the short way round), exact gradient."""
-
-    capabilities = frozenset({"value", "grad", "symbolic"})
-
-    def __init__(self, W, g, wrap=None):
-        self.W = np.atleast_2d(np.asarray(W, float))
-        self.g = np.asarray(g, float)
-        self.wrap = wrap
-
-    def _d(self, x):
-        d = np.atleast_2d(np.asarray(x, float)) - self.g
-        if self.wrap is not None:
-            d[:, self.wrap] = (d[:, self.wrap] + np.pi) % (2 * np.pi) - np.pi
-        return d
-
-    def value(self, x):
-        d = self._d(x)
-        return -np.einsum("bi,ij,bj->b", d, self.W, d)
-
-    def grad(self, x):
-        return -self._d(x) @ (self.W + self.W.T)
-
-
-class ValueOnlyV(VModel):
-    def value(self, x):
-        return np.zeros(len(np.atleast_2d(x)))
+from quadratic_v import QuadV, ValueOnlyV
 
 
 @dataclass

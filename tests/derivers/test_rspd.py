@@ -10,36 +10,9 @@ from esrl.derivers.box_penalty import BoxPenalty
 from esrl.derivers.model_step import ModelStep
 from esrl.derivers.qspd import BoxResult
 from esrl.derivers.rspd import plan_value, plan_value_and_grad
-from esrl.models.base import VModel
+from quadratic_v import QuadV, ValueOnlyV
 
 PENDULUM_CH5 = dict(name="pseudo_huber", on="state", q=[100.0, 1.0], r=[0.1], cos_dims=[0])
-
-
-class QuadV(VModel):
-    capabilities = frozenset({"value", "grad", "symbolic"})
-
-    def __init__(self, W, g, wrap=None):
-        self.W = np.atleast_2d(np.asarray(W, float))
-        self.g = np.asarray(g, float)
-        self.wrap = wrap
-
-    def _d(self, x):
-        d = np.atleast_2d(np.asarray(x, float)) - self.g
-        if self.wrap is not None:
-            d[:, self.wrap] = (d[:, self.wrap] + np.pi) % (2 * np.pi) - np.pi
-        return d
-
-    def value(self, x):
-        d = self._d(x)
-        return -np.einsum("bi,ij,bj->b", d, self.W, d)
-
-    def grad(self, x):
-        return -self._d(x) @ (self.W + self.W.T)
-
-
-class ValueOnlyV(VModel):
-    def value(self, x):
-        return np.zeros(len(np.atleast_2d(x)))
 
 
 _ENVS = {}
