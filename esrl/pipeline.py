@@ -16,6 +16,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from esrl import registry
+from esrl.io.stage_lock import stage_lock
 from esrl.registry import ConfigError
 
 log = logging.getLogger(__name__)
@@ -243,35 +244,38 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
     learner_key = {k: v for k, v in _plain(cfg.learner).items() if k not in p.learner.cache_key_excludes}
     learn_cache = _stage_cache_path(cfg, "learn", {"env": _plain(cfg.env), "learner": learner_key},
                                     learner_seed=learner_seed)
-    learned = _load_cached_dataset(learn_cache, p.learner) if learn_cache else None
-    store_learned = learn_cache is not None and learned is None
-    if learned is not None:
-        log.info("learner=%s: reusing the cached data set %s", p.learner.plugin_name, learn_cache)
-    else:
-        try:
-            learned = p.learner.learn(p.env, learner_seed)
-        except KeyboardInterrupt as e:
-            partial = getattr(e, "dataset", None)  # e.g. trajopt: the trajectories finished so far
-            if partial is not None and hasattr(partial, "save"):
-                partial.save(job_dir / "dataset.partial.npz")
-                log.warning("learning interrupted; what it finished (an incomplete data set) is in %s",
-                            job_dir / "dataset.partial.npz")
-            so_far = getattr(e, "model", None)  # e.g. approx_pi: V of the last complete iteration
-            if so_far is not None and cfg.output.save_model and hasattr(so_far, "save"):
-                so_far.save(job_dir / model_filename(so_far))
-                log.warning("learning interrupted; the V of the last complete iteration is in %s",
-                            job_dir / model_filename(so_far))
-            raise
-    timings["learn_s"] = time.perf_counter() - t0
-    timings["learn_cpu_s"] = time.process_time() - c0
-    model = learned.model
-    if cfg.output.save_model and hasattr(model, "save"):
-        model.save(job_dir / model_filename(model))
-    dataset = learned.info.get("dataset")
-    if dataset is not None and hasattr(dataset, "save"):
-        dataset.save(job_dir / "dataset.npz")  # the optimal transitions, kept even if a later stage fails
-    if store_learned:
-        _store_in_cache(_store_cached_dataset, learn_cache, learned)  # after the job's own copy
+    # one job computes a shared stage, the others of the sweep wait and load it (only learners
+    # whose result the cache keeps: the others would just be serialised)
+    with stage_lock(learn_cache if hasattr(p.learner, "restore") else None):
+        learned = _load_cached_dataset(learn_cache, p.learner) if learn_cache else None
+        store_learned = learn_cache is not None and learned is None
+        if learned is not None:
+            log.info("learner=%s: reusing the cached data set %s", p.learner.plugin_name, learn_cache)
+        else:
+            try:
+                learned = p.learner.learn(p.env, learner_seed)
+            except KeyboardInterrupt as e:
+                partial = getattr(e, "dataset", None)  # e.g. trajopt: the trajectories finished so far
+                if partial is not None and hasattr(partial, "save"):
+                    partial.save(job_dir / "dataset.partial.npz")
+                    log.warning("learning interrupted; what it finished (an incomplete data set) is in %s",
+                                job_dir / "dataset.partial.npz")
+                so_far = getattr(e, "model", None)  # e.g. approx_pi: V of the last complete iteration
+                if so_far is not None and cfg.output.save_model and hasattr(so_far, "save"):
+                    so_far.save(job_dir / model_filename(so_far))
+                    log.warning("learning interrupted; the V of the last complete iteration is in %s",
+                                job_dir / model_filename(so_far))
+                raise
+        timings["learn_s"] = time.perf_counter() - t0
+        timings["learn_cpu_s"] = time.process_time() - c0
+        model = learned.model
+        if cfg.output.save_model and hasattr(model, "save"):
+            model.save(job_dir / model_filename(model))
+        dataset = learned.info.get("dataset")
+        if dataset is not None and hasattr(dataset, "save"):
+            dataset.save(job_dir / "dataset.npz")  # the optimal transitions, kept even if a later stage fails
+        if store_learned:
+            _store_in_cache(_store_cached_dataset, learn_cache, learned)  # after the job's own copy
     sr_info = None
     if p.regressor is not None and not p.deriver.uses_fit:
         # e.g. fuzzy_baseline beside the proxy derivers of a chapter-3 sweep: the fit would be thrown away
@@ -328,32 +332,9 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
     timings["simulate_s"] = time.perf_counter() - t0
     timings["simulate_cpu_s"] = time.process_time() - c0
 
-    reference = None
+    reference = statuses = None
     if p.eval.optimality:
-        from esrl.trajopt.sampler import reference_returns
-
-        t0, c0 = time.perf_counter(), time.process_time()
-        log.info("optimality: trajectory optimisation from %d initial states", len(p.x0))
-        ref_cfg = p.learner.trajopt_config(p.env) if hasattr(p.learner, "trajopt_config") else None
-        # seeded by the evaluation states, not the model: every model of a table is compared with
-        # the same optimal returns R_t^o
-        ref_seed = int(p.eval.initial_state_seed)
-        ref_cache = _stage_cache_path(cfg, "reference", {"env": _plain(cfg.env), "trajopt": repr(ref_cfg)},
-                                      x0=p.x0.tolist(), n_steps=int(p.n_steps), seed=ref_seed)
-        cached_ref = _load_cached_reference(ref_cache, len(p.x0)) if ref_cache else None
-        if cached_ref is not None:
-            log.info("optimality: reusing the cached reference returns %s", ref_cache)
-            reference, statuses = cached_ref
-        else:
-            reference, statuses = reference_returns(p.env, p.x0, p.n_steps, ref_cfg, seed=ref_seed)
-            if ref_cache:
-                _store_in_cache(_store_cached_reference, ref_cache, reference, statuses)
-        timings["reference_s"] = time.perf_counter() - t0
-        timings["reference_cpu_s"] = time.process_time() - c0
-        failed = [s for s in statuses if s != "ok"]
-        if failed:
-            log.warning("optimality: %d reference optimisations failed (%s); their O_t is NaN",
-                        len(failed), ", ".join(sorted(set(failed))))
+        reference, statuses = reference_stage(cfg, p, timings)
     metrics = summarize(p.env, sim.states, sim.rewards, runtimes=sim.runtimes, reference_returns=reference,
                         window=p.eval.success_steps, band=p.eval.success_band)
     if reference is not None:
@@ -381,6 +362,41 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
     write_json_atomic(job_dir / "metrics.json", out)
     print(results_table(out))
     return out
+
+
+def reference_stage(cfg: DictConfig, p: Prepared, timings: dict[str, float] | None = None):
+    """R_t^o of every evaluation initial state (trajectory optimisation, or the stage cache).
+
+    Returns (returns, statuses); adds ``reference_s``/``reference_cpu_s`` to ``timings``. Its own
+    function so that a long reference stage can run in a separate process beside the sweep's first
+    job (``benchmarks/precompute_references.py``), which then finds it in the cache."""
+    from esrl.trajopt.sampler import reference_returns
+
+    timings = {} if timings is None else timings
+    t0, c0 = time.perf_counter(), time.process_time()
+    log.info("optimality: trajectory optimisation from %d initial states", len(p.x0))
+    ref_cfg = p.learner.trajopt_config(p.env) if hasattr(p.learner, "trajopt_config") else None
+    # seeded by the evaluation states, not the model: every model of a table is compared with
+    # the same optimal returns R_t^o
+    ref_seed = int(p.eval.initial_state_seed)
+    ref_cache = _stage_cache_path(cfg, "reference", {"env": _plain(cfg.env), "trajopt": repr(ref_cfg)},
+                                  x0=p.x0.tolist(), n_steps=int(p.n_steps), seed=ref_seed)
+    with stage_lock(ref_cache):
+        cached_ref = _load_cached_reference(ref_cache, len(p.x0)) if ref_cache else None
+        if cached_ref is not None:
+            log.info("optimality: reusing the cached reference returns %s", ref_cache)
+            reference, statuses = cached_ref
+        else:
+            reference, statuses = reference_returns(p.env, p.x0, p.n_steps, ref_cfg, seed=ref_seed)
+            if ref_cache:
+                _store_in_cache(_store_cached_reference, ref_cache, reference, statuses)
+    timings["reference_s"] = time.perf_counter() - t0
+    timings["reference_cpu_s"] = time.process_time() - c0
+    failed = [s for s in statuses if s != "ok"]
+    if failed:
+        log.warning("optimality: %d reference optimisations failed (%s); their O_t is NaN",
+                    len(failed), ", ".join(sorted(set(failed))))
+    return reference, statuses
 
 
 def model_horizon(deriver_config, estimated) -> int:

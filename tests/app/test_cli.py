@@ -244,6 +244,61 @@ def test_ctrl_c_during_regression_keeps_the_data_and_the_best_model(esrl_cli):
     assert np.all(np.isfinite(load_symbolic_v(run / "model.json").value(np.zeros((3, 2)))))
 
 
+def test_parallel_jobs_compute_a_shared_stage_once(tmp_path):
+    """The first two jobs of a sweep start together on an empty stage cache: one samples the data
+    set and computes the references, the other waits for it and loads both (stage_lock)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from conftest import run_esrl
+
+    cache = tmp_path / "cache"
+    small = ["learner=trajopt", "regressor=sngp", "fitter=horizon", "deriver=baseline",
+             "env/reward=pendulum_ch5", "setup=pendulum", "learner.n_train_samples=40",
+             "learner.n_train_trajectories=2", "learner.n_test_samples=20", "learner.n_test_trajectories=1",
+             "regressor.generations=10", "regressor.population_size=60", "regressor.threads=1",
+             "eval.n_initial_states=2", "eval.optimality=true", "deriver.actions=[[-2.0,0.0,2.0]]",
+             "learner_seed=0", f"output.stage_cache_dir={cache}"]
+    with ThreadPoolExecutor(2) as pool:
+        jobs = [pool.submit(run_esrl, [*small, f"seed={s}", f"hydra.run.dir={tmp_path / str(s)}"], tmp_path)
+                for s in (0, 1)]
+        results = [j.result() for j in jobs]
+    assert all(r.returncode == 0 for r in results), results[0].stderr + results[1].stderr
+    logs = [(tmp_path / str(s) / "esrl.log").read_text() for s in (0, 1)]
+    assert sum("reusing the cached data set" in t for t in logs) == 1
+    assert sum("reusing the cached reference returns" in t for t in logs) == 1
+    assert len(list(cache.glob("learn-*/index.json"))) == 1
+
+
+def test_precomputed_references_are_used_by_the_run(tmp_path):
+    """benchmarks/precompute_references.py fills the stage cache with the run's R_t^o, and the run
+    (same overrides) loads them instead of optimising again."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from conftest import run_esrl
+
+    cache = tmp_path / "cache"
+    small = ["learner=trajopt", "regressor=sngp", "fitter=horizon", "deriver=baseline",
+             "env/reward=pendulum_ch5", "setup=pendulum", "learner.n_train_samples=40",
+             "learner.n_train_trajectories=2", "learner.n_test_samples=20", "learner.n_test_trajectories=1",
+             "regressor.generations=10", "regressor.population_size=60", "regressor.threads=1",
+             "eval.n_initial_states=2", "eval.optimality=true", "deriver.actions=[[-2.0,0.0,2.0]]",
+             f"output.stage_cache_dir={cache}"]
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "precompute_references.py"
+    pre = subprocess.run([sys.executable, str(script), *small], cwd=tmp_path, capture_output=True, text=True)
+    assert pre.returncode == 0, pre.stderr
+    assert "2/2 references ok" in pre.stdout
+    assert len(list(cache.glob("reference-*/index.json"))) == 1
+    res = run_esrl([*small, f"hydra.run.dir={tmp_path / 'run'}"], tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert "reusing the cached reference returns" in (tmp_path / "run" / "esrl.log").read_text()
+    # without a cache the script refuses: the work would be thrown away
+    bare = [a for a in small if not a.startswith("output.stage_cache_dir")]
+    pre = subprocess.run([sys.executable, str(script), *bare], cwd=tmp_path, capture_output=True, text=True)
+    assert pre.returncode != 0 and "stage_cache_dir" in pre.stderr
+
+
 def test_reevaluate_reproduces_a_run_and_applies_overrides(esrl_cli, tmp_path):
     """benchmarks/reevaluate.py: a saved run evaluated again with its own settings gives its numbers
     (same seed, same result, same reference returns); an override changes the evaluation only."""
