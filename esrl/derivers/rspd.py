@@ -17,7 +17,9 @@ state box on ``state_penalty_dims`` costs mu (distance outside / span)^2
 (:class:`esrl.derivers.box_penalty.BoxPenalty`): soft state constraints like the sampler's, also in
 the adjoint pass (lambda_k gets -d pen/dx_k). With ``value_clip`` V is evaluated at the end
 state clipped to the box (:class:`esrl.models.box_clipped.BoxClippedV`), so that V's extrapolation
-outside the box cannot be exploited.
+outside the box cannot be exploited. With ``absorbing`` a plan ends at its first predicted
+absorbing state (``env.frozen``, the crashed drone), whose value is the exact one
+(:class:`esrl.models.absorbing.AbsorbingV`).
 
 Gradient: exact, by the chain rule through the per-step Jacobians (an adjoint / backward pass, no
 finite differences): with lambda_H = d rho/dx_H + gamma grad V(x_H),
@@ -78,6 +80,7 @@ from esrl.derivers.baseline import check_gamma
 from esrl.derivers.model_step import ModelStep, check_method, require_symbolic, value_and_grad
 from esrl.derivers.qspd import maximize_box
 from esrl.envs.base import check_state_indices
+from esrl.models.absorbing import AbsorbingV
 from esrl.models.box_clipped import BoxClippedV
 from esrl.registry import ConfigError, register
 
@@ -110,10 +113,13 @@ def plan_rollout(ms: ModelStep, X0: np.ndarray, P: np.ndarray, L: np.ndarray, ja
 
 
 def plan_value(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: np.ndarray, L: np.ndarray,
-               path_weight: float = 0.0, penalty: BoxPenalty | None = None) -> np.ndarray:
-    """J (N,) of plans P (N, H, m) with lengths L (N,) from states X0 (N, n)."""
+               path_weight: float = 0.0, penalty: BoxPenalty | None = None, frozen=None) -> np.ndarray:
+    """J (N,) of plans P (N, H, m) with lengths L (N,) from states X0 (N, n); with ``frozen``
+    (env.frozen) a plan ends at its first absorbing state (:func:`absorbed_lengths`)."""
     L = np.asarray(L, dtype=np.int64)
     xs, _, _ = plan_rollout(ms, X0, P, L, jacobians=False)
+    if frozen is not None:
+        L = absorbed_lengths(frozen, xs, L)
     i = np.arange(len(L))
     xp, xL, uL = xs[L - 1, i], xs[L, i], P[i, L - 1]
     J = ms.reward(xp, uL, xL) + gamma * np.asarray(model.value(xL), dtype=np.float64).reshape(-1)
@@ -126,6 +132,16 @@ def plan_value(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: np.ndarray
     if penalty is not None:
         J -= np.sum(penalty.value(xs[1:]) * _alive(L, xs.shape[0] - 1), axis=0)
     return J
+
+
+def absorbed_lengths(frozen, xs: np.ndarray, L: np.ndarray) -> np.ndarray:
+    """The plan lengths cut at the first predicted absorbing state: min(L_i, first k >= 1 with
+    frozen(x_k)). The env holds such a state for ever (the crashed drone), so what the plan's
+    later actions would do is moot; its terminal value is the absorbing one (AbsorbingV)."""
+    Hm, N, n = xs.shape[0] - 1, xs.shape[1], xs.shape[2]
+    F = np.asarray(frozen(xs[1:].reshape(Hm * N, n)), dtype=bool).reshape(Hm, N) & (_alive(L, Hm) > 0)
+    first = np.where(F.any(axis=0), F.argmax(axis=0) + 1, L)
+    return np.minimum(L, first)
 
 
 def _alive(L: np.ndarray, Hm: int) -> np.ndarray:
@@ -148,11 +164,14 @@ def _step_rewards(ms: ModelStep, xs: np.ndarray, P: np.ndarray, gradients: bool)
 
 
 def plan_value_and_grad(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: np.ndarray, L: np.ndarray,
-                        path_weight: float = 0.0, penalty: BoxPenalty | None = None):
-    """(J (N,), dJ/dP (N, H, m)) by the adjoint pass (module docstring)."""
+                        path_weight: float = 0.0, penalty: BoxPenalty | None = None, frozen=None):
+    """(J (N,), dJ/dP (N, H, m)) by the adjoint pass (module docstring); ``frozen`` as in plan_value
+    (the actions after a plan's absorbing state get gradient 0)."""
     L = np.asarray(L, dtype=np.int64)
     N, H, m = P.shape
     xs, Jx, Ju = plan_rollout(ms, X0, P, L, jacobians=True)
+    if frozen is not None:
+        L = absorbed_lengths(frozen, xs, L)
     i = np.arange(N)
     xp, xL, uL = xs[L - 1, i], xs[L, i], P[i, L - 1]
     r, drdx, drdu, drdxn = ms.reward_gradients(xp, uL, xL)
@@ -252,6 +271,11 @@ class RSPDConfig:
     #: the thesis): a fitted V extrapolates wildly outside the box it was fitted in, and the plan
     #: optimiser exploits that on diverging predictions (drone: V ~ 1e17). False = thesis.
     value_clip: bool = False
+    #: value the env's absorbing states exactly (beyond the thesis; esrl.models.absorbing): a plan
+    #: ends at its first predicted state the env can never leave (env.frozen: the crashed drone),
+    #: valued rho(x, u_goal, x) / (1 - gamma) instead of the fitted V, which has never seen a crash
+    #: away from the goal. Needs gamma < 1; False = thesis (the prediction ignores the freeze).
+    absorbing: bool = False
     #: not used by this deriver: accepted so that the Table 2.1 bench presets compose with it
     grid_points: list[int] = field(default_factory=list)
 
@@ -270,6 +294,9 @@ class RSPDConfig:
             raise ConfigError(f"seed = {self.seed} is invalid: must be an integer >= 0")
         if not (np.isfinite(self.path_weight) and 0.0 <= self.path_weight <= 1.0):
             raise ConfigError(f"path_weight = {self.path_weight} is invalid: must be a number in [0, 1]")
+        if self.absorbing and not self.gamma < 1.0:
+            raise ConfigError(f"absorbing = true needs gamma < 1 (the absorbing value is rho / (1 - gamma)); "
+                              f"gamma = {self.gamma}")
         if not (np.isfinite(self.state_penalty) and self.state_penalty >= 0.0):
             raise ConfigError(f"state_penalty = {self.state_penalty} is invalid: must be a finite number >= 0")
         self.state_penalty_dims = check_state_indices("state_penalty_dims", self.state_penalty_dims, "all dims")
@@ -311,6 +338,10 @@ class RSPDDeriver(Deriver):
         c = self.config
         if c.value_clip:  # the deriver's view of V; the pipeline's model is left as it is
             self.model = BoxClippedV(model, env.state_low, env.state_high)
+        self.frozen = None
+        if c.absorbing:  # outside the clip: a crashed state is judged before it is clipped back into the box
+            self.model = AbsorbingV(self.model, env, self.ms.reward_gradients, c.gamma)
+            self.frozen = env.frozen
         self.penalty = (BoxPenalty(env.state_low, env.state_high, c.state_penalty_dims, c.state_penalty)
                         if c.state_penalty > 0 else None)
         self._K = None
@@ -340,7 +371,7 @@ class RSPDDeriver(Deriver):
             P = P[:, :, None]
         L = np.full(len(P), P.shape[1]) if L is None else np.broadcast_to(np.asarray(L, np.int64), (len(P),))
         return plan_value_and_grad(self.ms, self.model, self.config.gamma, np.atleast_2d(X), P, L,
-                                   self.config.path_weight, self.penalty)
+                                   self.config.path_weight, self.penalty, self.frozen)
 
     def act(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64)
@@ -387,10 +418,11 @@ class RSPDDeriver(Deriver):
         flat0 = P0.reshape(N, H * m)
         lo[beyond] = flat0[beyond]
         hi[beyond] = flat0[beyond]
-        ms, model, pen = self.ms, self.model, self.penalty
+        ms, model, pen, frozen = self.ms, self.model, self.penalty, self.frozen
 
         def fg(U, rows):
-            J, G = plan_value_and_grad(ms, model, gamma, Xs[rows], U.reshape(len(rows), H, m), Ls[rows], pw, pen)
+            J, G = plan_value_and_grad(ms, model, gamma, Xs[rows], U.reshape(len(rows), H, m), Ls[rows], pw, pen,
+                                       frozen)
             return J, G.reshape(len(rows), H * m)
 
         # the shifted cached plan starts with the curvature scaling its optimisation ended with
@@ -410,7 +442,7 @@ class RSPDDeriver(Deriver):
             for j, i in enumerate(rows):
                 rem[j, :Lr[j]] = self.cache[i, self.index[i]:self.cache_len[i]]
             with np.errstate(all="ignore"):  # a diverging prediction is just a bad plan
-                v_cache[rows] = plan_value(ms, model, gamma, X[rows], rem, Lr, pw, pen)
+                v_cache[rows] = plan_value(ms, model, gamma, X[rows], rem, Lr, pw, pen, frozen)
             v_cache = np.where(np.isnan(v_cache), -np.inf, v_cache)
         replace = ~has_cache | (v_cand >= v_cache)
         self.cache[replace] = p_cand[replace]

@@ -210,7 +210,7 @@ def _scripted(monkeypatch, d, script):
         f[0] = v  # the first start wins
         return BoxResult(u=u, f=f, iterations=np.zeros(N, int), warm=np.full(N, np.nan), n_calls=1, n_rows=N)
 
-    def fake_value(ms, model, gamma, X, P, L, path_weight=0.0, penalty=None):
+    def fake_value(ms, model, gamma, X, P, L, path_weight=0.0, penalty=None, frozen=None):
         calls["reeval"].append((X.copy(), [P[i, :L[i]].copy() for i in range(len(L))]))
         return np.array([sum(p[:, 0]) for p in calls["reeval"][-1][1]], dtype=float)  # V_cache := sum of actions
 
