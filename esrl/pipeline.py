@@ -307,6 +307,10 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
         p.deriver.config.horizon = model_horizon(p.deriver.config, horizon)
         log.info("deriver=%s: horizon H = %d from the fitted model (estimated %d)", p.deriver.plugin_name,
                  p.deriver.config.horizon, int(horizon))
+    elif sr_info is not None and getattr(p.deriver.config, "horizon_from_model", False) \
+            and getattr(p.fitter, "plugin_name", None) == "horizon":
+        log.warning("deriver=%s: the fitted model's horizon is unknown; using deriver.horizon = %d",
+                    p.deriver.plugin_name, p.deriver.config.horizon)
     p.deriver.bind(p.env, model)
     writer = None
     if cfg.output.log_trajectories:
@@ -624,6 +628,10 @@ def completed_results(cfg: DictConfig, job_dir: str | Path) -> dict | None:
     return m
 
 
+#: how many times the final model's fit is solved again when it fails (final_fit_info)
+FINAL_FIT_RETRIES = 2
+
+
 def final_fit_info(fitter, model, data) -> dict:
     """Re-evaluate the fitter on the final model's features and return its info (JSON-safe)."""
     if not hasattr(model, "features"):
@@ -632,9 +640,20 @@ def final_fit_info(fitter, model, data) -> dict:
         feats = {name: model.features(data.point_sets[name]) for name in fitter.needs if name in data.point_sets}
         fitter.bind(data)
         res = fitter.fit(feats)
+        for _ in range(FINAL_FIT_RETRIES):
+            if res.feasible:
+                break
+            # a cold LP of a large feature set can run past the fitter's per-solve time limit (seen on
+            # the drone with unbounded weights: HiGHS kTimeLimit at 3 s under load) while the evolution
+            # scored it warm; the next call starts from the basis the failed one reached
+            log.info("final fit of the chosen model failed (%s); solving again", res.reason)
+            res = fitter.fit(feats)
     except Exception as e:  # diagnostics only: never fail the run here
-        log.debug("final fit info unavailable: %s", e)
+        log.warning("final fit info unavailable (%s: %s)", type(e).__name__, e)
         return {}
+    if not res.feasible:
+        log.warning("final fit of the chosen model failed (%s): its details (e.g. the horizon H) are unknown",
+                    res.reason)
     out = {}
     for k, v in res.info.items():
         if isinstance(v, (int, float, np.integer, np.floating)):
