@@ -230,6 +230,11 @@ class Env:
         """(B,) bool: states the episode can no longer leave (a crashed drone). Default none."""
         return np.zeros(len(x), dtype=bool)
 
+    def to_absorbing(self, x: np.ndarray) -> np.ndarray | None:
+        """States ``x`` moved into the set ``frozen`` describes (e.g. the drone put on the ground), or
+        None when the env has no absorbing states (the default)."""
+        return None
+
     # --- helpers -------------------------------------------------------------------------------
     def sample_initial_states(self, n: int, seed: int | np.random.Generator) -> np.ndarray:
         """n states uniform in [init_low, init_high], reproducible from ``seed``."""

@@ -413,6 +413,12 @@ class Drone(Env):
         """A drone whose height is <= 0 has crashed: its state no longer changes."""
         return np.asarray(x)[:, 2] <= 0.0
 
+    def to_absorbing(self, x: np.ndarray) -> np.ndarray:
+        """The same states on the ground (height 0): crashed drones, whatever they were doing."""
+        x = np.array(x, dtype=np.float64, copy=True)
+        x[:, 2] = 0.0
+        return x
+
     def post_step(self, x: np.ndarray, x_next: np.ndarray) -> np.ndarray:
         crashed = self.frozen(x)
         if crashed.any():

@@ -24,6 +24,7 @@ import logging
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
 
 from esrl.learners.base import Learner, LearnResult
 from esrl.registry import ConfigError, register
@@ -55,6 +56,9 @@ class TrajOptLearnerConfig:
     max_initial_states: int = 0
     #: added to the learn() seed (quasi-random sequence and random starts)
     seed: int = 0
+    #: training samples of the env's absorbing states added to the fit data (beyond the thesis;
+    #: TrajectoryDataset.fit_data): the crashed drone's exact value rho / (1 - gamma). 0 = thesis
+    absorbing_samples: int = 0
     trajopt: TrajOptConfig = field(default_factory=TrajOptConfig)
 
     def __post_init__(self) -> None:
@@ -68,6 +72,12 @@ class TrajOptLearnerConfig:
             raise ConfigError(f"n_train_trajectories = {self.n_train_trajectories} is invalid: must be >= 1")
         if self.sampler not in ("sobol", "halton", "uniform"):
             raise ConfigError(f"sampler = {self.sampler!r} is invalid; valid: sobol, halton, uniform")
+        if isinstance(self.absorbing_samples, bool) or int(self.absorbing_samples) != self.absorbing_samples \
+                or self.absorbing_samples < 0:
+            raise ConfigError(f"absorbing_samples = {self.absorbing_samples} is invalid: must be an integer >= 0")
+        if self.absorbing_samples and not self.gamma < 1.0:
+            raise ConfigError(f"absorbing_samples = {self.absorbing_samples} needs gamma < 1 (their value is "
+                              f"rho / (1 - gamma)); gamma = {self.gamma}")
         for name in ("horizon_max", "max_initial_states"):
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or v < 0:
@@ -83,7 +93,7 @@ class TrajOptLearner(Learner):
     model_capabilities: tuple = ()
     #: the optimiser minimises the undiscounted cost (5.2): gamma only goes with the data set to the
     #: fit, so a cached data set serves every gamma (the drone's takes half an hour to sample)
-    cache_key_excludes = ("gamma",)
+    cache_key_excludes = ("gamma", "absorbing_samples")  # absorbing_samples: added at fit time only
 
     def __init__(self, config: TrajOptLearnerConfig):
         self.config = config
@@ -95,6 +105,9 @@ class TrajOptLearner(Learner):
         from esrl.derivers.model_step import require_symbolic
 
         require_symbolic(env, "learner=trajopt")
+        if self.config.absorbing_samples and env.to_absorbing(np.asarray(env.goal, dtype=np.float64)[None]) is None:
+            raise ConfigError(f"learner=trajopt: absorbing_samples = {self.config.absorbing_samples} is invalid for "
+                              f"env={env.plugin_name}: it has no absorbing states; use absorbing_samples=0")
         dims = self.config.trajopt.state_dims
         if dims is not None and any(d >= env.n_states for d in dims):
             raise ConfigError(f"learner=trajopt: trajopt.state_dims = {list(dims)} is invalid for env="
@@ -149,7 +162,8 @@ class TrajOptLearner(Learner):
         """FitData of the last ``learn`` (see TrajectoryDataset.fit_data)."""
         if self.dataset is None:
             raise RuntimeError("learner=trajopt: call learn(env, seed) before fit_data")
-        return self.dataset.fit_data(env, support=support, n_support=n_support, seed=seed)
+        return self.dataset.fit_data(env, support=support, n_support=n_support, seed=seed,
+                                     absorbing_samples=self.config.absorbing_samples)
 
 
 def thesis_targets(env_name: str) -> dict:

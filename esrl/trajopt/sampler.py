@@ -35,6 +35,18 @@ SPLITS = ("train", "test")
 SUPPORT = ("sobol", "halton", "uniform", "current")
 
 
+def absorbing_states(env, n: int, how: str, seed: int, skip: int = 0) -> np.ndarray:
+    """n quasi-random states moved into the env's absorbing set (``env.to_absorbing``); a
+    ConfigError when the env has none."""
+    X = env.to_absorbing(quasi_random_states(env, n, how, seed, skip=skip))
+    if X is None:
+        raise ConfigError(f"absorbing_samples: env={getattr(env, 'plugin_name', type(env).__name__)} has no absorbing "
+                          f"states (to_absorbing); use absorbing_samples=0")
+    if not np.all(env.frozen(X)):
+        raise RuntimeError(f"{type(env).__name__}.to_absorbing returned states that env.frozen does not hold")
+    return X
+
+
 def quasi_random_states(env, n: int, how: str, seed: int, skip: int = 0) -> np.ndarray:
     """n points of a scrambled Sobol / Halton sequence (seeded) scaled to the state box,
     after the first ``skip`` points."""
@@ -149,23 +161,44 @@ class TrajectoryDataset:
     FIT_DATA_NAMES = frozenset({"current", "next", "goal", "support", "test", "reward", "target", "test_lengths",
                                 "action", "state_low", "state_high", "wrap_mask"})
 
-    def fit_data(self, env, support: str = "sobol", n_support: int = 500, seed: int = 0) -> FitData:
+    def fit_data(self, env, support: str = "sobol", n_support: int = 500, seed: int = 0,
+                 absorbing_samples: int = 0) -> FitData:
         """FitData for the fitters (names as esrl.learners.dataset): point sets ``current``,
         ``next``, ``goal``, ``support``, ``test``; arrays ``reward``, ``target`` (return-to-go),
-        ``test_lengths``, ``state_low``, ``state_high``, ``wrap_mask``."""
+        ``test_lengths``, ``state_low``, ``state_high``, ``wrap_mask``.
+
+        ``absorbing_samples`` K > 0 (beyond the thesis) appends K training samples of the env's
+        absorbing states (``env.to_absorbing`` of quasi-random states after the support points):
+        x' = x, the goal action, rho(x, u_goal, x) and their exact value rho / (1 - gamma) as the
+        target. Optimal trajectories never visit them away from the goal (the crashed drone), so
+        without them a fitted V cannot know that a crash is final."""
         if support not in SUPPORT:
             raise ConfigError(f"support = {support!r} is invalid; valid: {', '.join(SUPPORT)}")
         if int(n_support) < 1:
             raise ConfigError(f"n_support = {n_support} is invalid: must be >= 1")
         train = self._mask("train")
         X = self.states[train]
+        Xn = self.next_states[train]
         target = self.returns_to_go()[train]
+        rewards, actions = self.rewards[train].copy(), self.actions[train].copy()
         sup = X if support == "current" else quasi_random_states(env, int(n_support), support, seed)
+        if absorbing_samples:
+            Xa = absorbing_states(env, int(absorbing_samples), "sobol" if support == "current" else support, seed,
+                                  skip=int(n_support))
+            if not self.gamma < 1.0:
+                raise ConfigError(f"absorbing_samples = {absorbing_samples} needs gamma < 1 (their value is "
+                                  f"rho / (1 - gamma)); gamma = {self.gamma}")
+            ua = np.broadcast_to(np.clip(np.asarray(env.goal_action, dtype=np.float64), env.action_low,
+                                         env.action_high), (len(Xa), env.n_actions))
+            ra = np.asarray(env.reward(Xa, ua, Xa), dtype=np.float64).reshape(len(Xa))
+            X, Xn = np.concatenate([X, Xa]), np.concatenate([Xn, Xa])
+            rewards, actions = np.concatenate([rewards, ra]), np.concatenate([actions, ua])
+            target = np.concatenate([target, ra / (1.0 - self.gamma)])
         test, lengths = self.test_states()
-        points = {"current": X, "next": self.next_states[train], "goal": np.asarray(env.goal, dtype=np.float64)[None, :],
+        points = {"current": X, "next": Xn, "goal": np.asarray(env.goal, dtype=np.float64)[None, :],
                   "support": sup, "test": test}
-        arrays = {"reward": self.rewards[train].copy(), "target": target, "test_lengths": lengths,
-                  "action": self.actions[train].copy(),
+        arrays = {"reward": rewards, "target": target, "test_lengths": lengths,
+                  "action": actions,
                   "state_low": np.asarray(env.state_low, dtype=np.float64),
                   "state_high": np.asarray(env.state_high, dtype=np.float64),
                   "wrap_mask": np.asarray(env.wrap_mask, dtype=bool)}
