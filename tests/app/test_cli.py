@@ -6,7 +6,7 @@ import pytest
 
 from esrl.io.mcap_log import read_trajectories
 
-from conftest import FAST
+from conftest import FAST, run_esrl
 
 
 def _metrics(path):
@@ -249,7 +249,6 @@ def test_parallel_jobs_compute_a_shared_stage_once(tmp_path):
     set and computes the references, the other waits for it and loads both (stage_lock)."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from conftest import run_esrl
 
     cache = tmp_path / "cache"
     small = ["learner=trajopt", "regressor=sngp", "fitter=horizon", "deriver=baseline",
@@ -276,7 +275,6 @@ def test_precomputed_references_are_used_by_the_run(tmp_path):
     import sys
     from pathlib import Path
 
-    from conftest import run_esrl
 
     cache = tmp_path / "cache"
     small = ["learner=trajopt", "regressor=sngp", "fitter=horizon", "deriver=baseline",
