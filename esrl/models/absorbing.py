@@ -22,6 +22,11 @@ from esrl.models.base import VModel
 from esrl.registry import ConfigError
 
 
+def absorbing_action(env) -> np.ndarray:
+    """u_0 (m,): the action a frozen state is valued with, the goal action clipped to the action box."""
+    return np.clip(np.asarray(env.goal_action, dtype=np.float64), env.action_low, env.action_high)
+
+
 class AbsorbingV(VModel):
     """``model`` on the states the env can leave, the exact frozen value on the others.
 
@@ -36,7 +41,7 @@ class AbsorbingV(VModel):
         self.env = env
         self._reward_gradients = reward_gradients
         self.scale = 1.0 / (1.0 - gamma)
-        self.u0 = np.clip(np.asarray(env.goal_action, dtype=np.float64), env.action_low, env.action_high)
+        self.u0 = absorbing_action(env)
         self.capabilities = model.capabilities
         self.actions = model.actions
 

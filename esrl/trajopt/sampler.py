@@ -183,13 +183,14 @@ class TrajectoryDataset:
         rewards, actions = self.rewards[train].copy(), self.actions[train].copy()
         sup = X if support == "current" else quasi_random_states(env, int(n_support), support, seed)
         if absorbing_samples:
-            Xa = absorbing_states(env, int(absorbing_samples), "sobol" if support == "current" else support, seed,
-                                  skip=int(n_support))
+            from esrl.models.absorbing import absorbing_action
+
             if not self.gamma < 1.0:
                 raise ConfigError(f"absorbing_samples = {absorbing_samples} needs gamma < 1 (their value is "
                                   f"rho / (1 - gamma)); gamma = {self.gamma}")
-            ua = np.broadcast_to(np.clip(np.asarray(env.goal_action, dtype=np.float64), env.action_low,
-                                         env.action_high), (len(Xa), env.n_actions))
+            Xa = absorbing_states(env, int(absorbing_samples), "sobol" if support == "current" else support, seed,
+                                  skip=int(n_support))
+            ua = np.broadcast_to(absorbing_action(env), (len(Xa), env.n_actions))
             ra = np.asarray(env.reward(Xa, ua, Xa), dtype=np.float64).reshape(len(Xa))
             X, Xn = np.concatenate([X, Xa]), np.concatenate([Xn, Xa])
             rewards, actions = np.concatenate([rewards, ra]), np.concatenate([actions, ua])

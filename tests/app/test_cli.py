@@ -9,6 +9,15 @@ from esrl.io.mcap_log import read_trajectories
 from conftest import FAST, run_esrl
 
 
+#: a small ESRL run on the pendulum (trajectory optimisation, SNGP, two evaluation states with
+#: optimality), for the tests of the stage cache
+ESRL_SMALL = ["learner=trajopt", "regressor=sngp", "fitter=horizon", "deriver=baseline",
+              "env/reward=pendulum_ch5", "setup=pendulum", "learner.n_train_samples=40",
+              "learner.n_train_trajectories=2", "learner.n_test_samples=20", "learner.n_test_trajectories=1",
+              "regressor.generations=10", "regressor.population_size=60", "regressor.threads=1",
+              "eval.n_initial_states=2", "eval.optimality=true", "deriver.actions=[[-2.0,0.0,2.0]]"]
+
+
 def _metrics(path):
     return json.loads((path / "metrics.json").read_text())
 
@@ -179,12 +188,7 @@ def test_stage_cache_shares_the_data_set_and_the_reference_between_models(esrl_c
     """Tables 5.3/5.5/5.7: the models of one table share the trajectory-optimisation data set
     (learner_seed) and the optimality reference; a second model (another seed) loads both."""
     cache = tmp_path / "cache"
-    esrl_small = ["learner=trajopt", "regressor=sngp", "fitter=horizon", "deriver=baseline",
-                  "env/reward=pendulum_ch5", "setup=pendulum", "learner.n_train_samples=40",
-                  "learner.n_train_trajectories=2", "learner.n_test_samples=20", "learner.n_test_trajectories=1",
-                  "regressor.generations=10", "regressor.population_size=60", "regressor.threads=1",
-                  "eval.n_initial_states=2", "eval.optimality=true", "deriver.actions=[[-2.0,0.0,2.0]]",
-                  "learner_seed=0", f"output.stage_cache_dir={cache}"]
+    esrl_small = [*ESRL_SMALL, "learner_seed=0", f"output.stage_cache_dir={cache}"]
     a = esrl_cli(*esrl_small, "seed=0", "hydra.run.dir=" + str(tmp_path / "a"))
     b = esrl_cli(*esrl_small, "seed=1", "hydra.run.dir=" + str(tmp_path / "b"))
     assert a.returncode == 0 and b.returncode == 0, a.stderr + b.stderr
@@ -249,14 +253,8 @@ def test_parallel_jobs_compute_a_shared_stage_once(tmp_path):
     set and computes the references, the other waits for it and loads both (stage_lock)."""
     from concurrent.futures import ThreadPoolExecutor
 
-
     cache = tmp_path / "cache"
-    small = ["learner=trajopt", "regressor=sngp", "fitter=horizon", "deriver=baseline",
-             "env/reward=pendulum_ch5", "setup=pendulum", "learner.n_train_samples=40",
-             "learner.n_train_trajectories=2", "learner.n_test_samples=20", "learner.n_test_trajectories=1",
-             "regressor.generations=10", "regressor.population_size=60", "regressor.threads=1",
-             "eval.n_initial_states=2", "eval.optimality=true", "deriver.actions=[[-2.0,0.0,2.0]]",
-             "learner_seed=0", f"output.stage_cache_dir={cache}"]
+    small = [*ESRL_SMALL, "learner_seed=0", f"output.stage_cache_dir={cache}"]
     with ThreadPoolExecutor(2) as pool:
         jobs = [pool.submit(run_esrl, [*small, f"seed={s}", f"hydra.run.dir={tmp_path / str(s)}"], tmp_path)
                 for s in (0, 1)]
@@ -275,14 +273,8 @@ def test_precomputed_references_are_used_by_the_run(tmp_path):
     import sys
     from pathlib import Path
 
-
     cache = tmp_path / "cache"
-    small = ["learner=trajopt", "regressor=sngp", "fitter=horizon", "deriver=baseline",
-             "env/reward=pendulum_ch5", "setup=pendulum", "learner.n_train_samples=40",
-             "learner.n_train_trajectories=2", "learner.n_test_samples=20", "learner.n_test_trajectories=1",
-             "regressor.generations=10", "regressor.population_size=60", "regressor.threads=1",
-             "eval.n_initial_states=2", "eval.optimality=true", "deriver.actions=[[-2.0,0.0,2.0]]",
-             f"output.stage_cache_dir={cache}"]
+    small = [*ESRL_SMALL, f"output.stage_cache_dir={cache}"]
     script = Path(__file__).resolve().parents[2] / "benchmarks" / "precompute_references.py"
     pre = subprocess.run([sys.executable, str(script), *small], cwd=tmp_path, capture_output=True, text=True)
     assert pre.returncode == 0, pre.stderr
