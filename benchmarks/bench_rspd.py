@@ -13,7 +13,11 @@ optimiser. Two parts:
    ``--no-full``.
 
 The machine is shared: wall and process-CPU times are reported with the load average.
+``--kernel numpy`` times the numpy rollout (dense step Jacobians), ``auto`` (default) the compiled
+one (esrl.derivers.compiled_rollout); the per-decision figure is the median over the sweep's steps
+after the first.
 Run:  python benchmarks/bench_rspd.py [--sweep-steps 10] [--horizons 1 5 10 20 32] [--no-full]
+      [--model euler|rk4] [--kernel auto|numba|numpy]
 """
 from __future__ import annotations
 
@@ -50,7 +54,7 @@ class QuadV(VModel):
 
 def make(env, V, H, args):
     d = esrl.make("deriver", "rspd", horizon=H, gamma=args.gamma, model=args.model, iterations=args.iterations,
-                  seed=0)
+                  seed=0, kernel=args.kernel)
     d.check_env(env)
     d.bind(env, V)
     return d
@@ -65,13 +69,14 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=30)
     ap.add_argument("--model", default="euler")
     ap.add_argument("--gamma", type=float, default=0.99)
+    ap.add_argument("--kernel", default="auto")
     ap.add_argument("--no-full", action="store_true")
     args = ap.parse_args()
     env = esrl.make("env", "drone")
     V = QuadV(np.diag([1e3, 1e3, 1e3] + [1.0] * 9), env.goal)
     x0 = env.sample_initial_states(args.episodes, seed=0)
     print(f"numpy {np.__version__}, cores {os.cpu_count()}, drone, {args.episodes} trajectories batched, "
-          f"model {args.model}, iterations {args.iterations}")
+          f"model {args.model}, iterations {args.iterations}, kernel {args.kernel}")
     print(f"load average before: {os.getloadavg()}")
     make(env, V, 2, args).act(x0[:2])  # warm-up: compile the model
 
@@ -89,10 +94,11 @@ def main() -> None:
             cpu.append(time.process_time() - c0)
             calls.append(d.last_info["n_calls"])
             X = np.where(env.frozen(X)[:, None], X, env.step(X, U))
-        w, c = np.array(wall), np.array(cpu)
-        print(f"  H = {H:2d}: {1e3 * w.mean():8.1f} ms per batched step = {1e3 * w.mean() / args.episodes:7.2f} ms "
-              f"per decision (cpu {1e3 * c.mean() / args.episodes:7.2f}); {np.mean(calls):5.1f} optimiser calls "
-              f"per step; {args.steps} steps -> {w.mean() * args.steps / 60:5.2f} min  (load {os.getloadavg()[0]:.2f})")
+        w, c = np.array(wall[1:] or wall), np.array(cpu[1:] or cpu)  # the first step has no cached plan
+        print(f"  H = {H:2d}: {1e3 * np.median(w):8.1f} ms per batched step = {1e3 * np.median(w) / args.episodes:7.2f} "
+              f"ms per decision (cpu {1e3 * np.median(c) / args.episodes:7.2f}; medians); {np.mean(calls):5.1f} "
+              f"optimiser calls per step; {args.steps} steps -> {np.median(w) * args.steps / 60:5.2f} min  "
+              f"(load {os.getloadavg()[0]:.2f})")
 
     if not args.no_full:
         print(f"\n== full evaluation: H = 32, {args.episodes} x {args.steps} steps through simulate() ==")

@@ -266,6 +266,9 @@ class ModelStep:
             fused = (self.method in FUSED_METHODS and self.n <= FUSED_MAX_STATES
                      and _Fused.ops_within(self.sym, self.method, FUSED_MAX_OPS))
         self._fused = _Fused(self.sym, self.method, self._wrap_idx) if fused else None
+        #: a compiled plan rollout (esrl.derivers.compiled_rollout.StageRollout) that RSPD's
+        #: plan_rollout uses instead of step / step_jac; set by the deriver (kernel option)
+        self.rollout_kernel = None
         rf = getattr(env, "reward_fn", None)
         self._reward_grad = rf.gradients if rf is not None and hasattr(rf, "gradients") else self.sym.reward_gradients
         #: x' = c(x) + dx'/du(x) u exactly (see :meth:`affine_parts`): one forward Euler step of

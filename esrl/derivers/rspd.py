@@ -74,7 +74,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from esrl.derivers import compiled_rollout
 from esrl.derivers.base import Deriver
+from esrl.derivers.compiled_rollout import check_kernel
 from esrl.derivers.box_penalty import BoxPenalty
 from esrl.derivers.baseline import check_gamma
 from esrl.derivers.model_step import ModelStep, check_method, require_symbolic, value_and_grad
@@ -83,11 +85,30 @@ from esrl.envs.base import check_state_indices
 from esrl.models.absorbing import AbsorbingV
 from esrl.models.box_clipped import BoxClippedV
 from esrl.registry import ConfigError, register
+from esrl.trajopt.kernels import numba_module
+
+
+class DenseStepJacobians:
+    """The step Jacobians Jx (Hm, N, n, n) and Ju (Hm, N, n, m) of a numpy rollout, zero for the
+    steps beyond a row's length; ``vjp`` as :meth:`esrl.derivers.compiled_rollout.StageTape.vjp`."""
+
+    def __init__(self, Jx: np.ndarray, Ju: np.ndarray):
+        self.Jx, self.Ju = Jx, Ju
+
+    def vjp(self, k: int, lam: np.ndarray):
+        """(lambda . Ju_k (N, m), lambda . Jx_k (N, n)) for the step from x_k to x_{k+1}."""
+        return np.einsum("bi,bij->bj", lam, self.Ju[k]), np.einsum("bi,bij->bj", lam, self.Jx[k])
 
 
 def plan_rollout(ms: ModelStep, X0: np.ndarray, P: np.ndarray, L: np.ndarray, jacobians: bool):
-    """States x_0..x_Hm (Hm + 1, N, n) of plans P (N, H, m) from X0, Hm = max(L); with Jacobians
-    also (Jx (Hm, N, n, n), Ju (Hm, N, n, m)), zero for the steps beyond a row's length."""
+    """States x_0..x_Hm (Hm + 1, N, n) of plans P (N, H, m) from X0, Hm = max(L) (rows beyond
+    their length hold their last state); with ``jacobians`` also an object whose ``vjp(k, lam)``
+    gives the adjoint products of step k (zero for the steps beyond a row's length), else None.
+    The compiled rollout of ``ms.rollout_kernel`` (esrl.derivers.compiled_rollout) when it has
+    one, else ModelStep's numpy step."""
+    kern = getattr(ms, "rollout_kernel", None)
+    if kern is not None:
+        return kern.rollout(X0, P, L, jacobians)
     N, H, m = P.shape
     n = X0.shape[1]
     Hm = int(L.max())
@@ -109,7 +130,7 @@ def plan_rollout(ms: ModelStep, X0: np.ndarray, P: np.ndarray, L: np.ndarray, ja
                 xs[k + 1, a], Jx[k, a], Ju[k, a] = ms.step_jac(xs[k, a], P[a, k])
             else:
                 xs[k + 1, a] = ms.step(xs[k, a], P[a, k])
-    return xs, Jx, Ju
+    return xs, (DenseStepJacobians(Jx, Ju) if jacobians else None)
 
 
 def plan_value(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: np.ndarray, L: np.ndarray,
@@ -117,7 +138,7 @@ def plan_value(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: np.ndarray
     """J (N,) of plans P (N, H, m) with lengths L (N,) from states X0 (N, n); with ``frozen``
     (env.frozen) a plan ends at its first absorbing state (:func:`absorbed_lengths`)."""
     L = np.asarray(L, dtype=np.int64)
-    xs, _, _ = plan_rollout(ms, X0, P, L, jacobians=False)
+    xs, _ = plan_rollout(ms, X0, P, L, jacobians=False)
     if frozen is not None:
         L = absorbed_lengths(frozen, xs, L)
     i = np.arange(len(L))
@@ -169,7 +190,7 @@ def plan_value_and_grad(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: n
     (the actions after a plan's absorbing state get gradient 0)."""
     L = np.asarray(L, dtype=np.int64)
     N, H, m = P.shape
-    xs, Jx, Ju = plan_rollout(ms, X0, P, L, jacobians=True)
+    xs, jac = plan_rollout(ms, X0, P, L, jacobians=True)
     if frozen is not None:
         L = absorbed_lengths(frozen, xs, L)
     i = np.arange(N)
@@ -187,6 +208,10 @@ def plan_value_and_grad(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: n
         pen, dpen = penalty.value_and_grad(xs[1:])
         J -= np.sum(pen * alive, axis=0)
         dpen *= alive[:, :, None]
+    if hasattr(jac, "adjoint"):  # the compiled rollout: the same backward pass in one call
+        jac.adjoint(L, term, drdx, drdu, path_weight, *((Rs, AXN, AX, AU) if path_weight else (None,) * 4),
+                    dpen if penalty is not None else None, J, G)
+        return J, G
     Lmin, Lmax = int(L.min()), int(L.max())
     every = slice(None)  # rows selected by a mask that is all true: the same arithmetic, no copies
     for k in range(Lmax, 0, -1):  # step k: x_k = f(x_{k-1}, u_k) with u_k = P[:, k - 1]
@@ -204,12 +229,11 @@ def plan_value_and_grad(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: n
         if mid is not None:
             J[mid] += path_weight * Rs[k - 1, mid]
             lam[mid] += path_weight * AXN[k - 1, mid]
-        G[:, k - 1] = np.einsum("bi,bij->bj", lam, Ju[k - 1])
+        G[:, k - 1], lam = jac.vjp(k - 1, lam)
         if end is not None:
             G[end, k - 1] += drdu[end]
         if mid is not None:
             G[mid, k - 1] += path_weight * AU[k - 1, mid]
-        lam = np.einsum("bi,bij->bj", lam, Jx[k - 1])
         if end is not None:
             lam[end] += drdx[end]
         if mid is not None:
@@ -276,12 +300,21 @@ class RSPDConfig:
     #: valued rho(x, u_goal, x) / (1 - gamma) instead of the fitted V, which has never seen a crash
     #: away from the goal. Needs gamma < 1; False = thesis (the prediction ignores the freeze).
     absorbing: bool = False
+    #: how plans are rolled out (a speed path; the same model): "auto" = compiled by numba when it
+    #: is installed (esrl.derivers.compiled_rollout: one call for all rows and steps, the adjoint by
+    #: reverse mode through the sparse stage Jacobians; equal to the numpy path up to rounding),
+    #: "numba" = compiled or an error, "numpy" = ModelStep's numpy step and dense step Jacobians
+    #: (the path of every result before session 10)
+    kernel: str = "auto"
     #: not used by this deriver: accepted so that the Table 2.1 bench presets compose with it
     grid_points: list[int] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         check_gamma(self.gamma)
         check_method(self.model)
+        check_kernel(self.kernel)
+        if self.kernel == "numba" and numba_module() is None:
+            raise ConfigError("kernel = 'numba' needs the numba package (pip install numba); use 'auto' or 'numpy'")
         for name, low in (("horizon", 1), ("iterations", 1), ("random_starts", 0), ("min_horizon", 1), ("memory", 1),
                           ("min_model_horizon", 1)):
             v = getattr(self, name)
@@ -333,6 +366,11 @@ class RSPDDeriver(Deriver):
         super().bind(env, model)
         self.check_env(env)
         self.ms = ModelStep(env, self.config.model)
+        if self.config.kernel != "numpy":
+            self.ms.rollout_kernel = compiled_rollout.build(self.ms)
+            if self.ms.rollout_kernel is None and self.config.kernel == "numba":
+                raise ConfigError(f"deriver=rspd: kernel = 'numba' but the {self.config.model} prediction model of "
+                                  f"env={env.plugin_name} could not be compiled; use kernel = 'auto' or 'numpy'")
         self.lo = np.asarray(env.action_low, dtype=np.float64)
         self.hi = np.asarray(env.action_high, dtype=np.float64)
         c = self.config
