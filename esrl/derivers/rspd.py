@@ -32,6 +32,15 @@ where Jx_k = dx_k/dx_{k-1}, Ju_k = dx_k/du_k. Plans of different lengths L_i <= 
 horizon) are batched by injecting the terminal terms of row i at step L_i; its actions beyond
 L_i are held fixed.
 
+Rollout kernel (``kernel``, a speed path): by default the rollout and the adjoint pass run compiled
+(:mod:`esrl.derivers.compiled_rollout`: all rows and steps in one call, the adjoint products by
+reverse mode through the sparse stage Jacobians, never forming the step Jacobians); ``kernel=numpy``
+is the numpy path (``ModelStep.step_jac`` per step, dense step Jacobians, einsum). Both compute the
+same objective and gradient up to rounding. The closed loop is sensitive to rounding, though: the
+plan optimiser stops after ``iterations`` on plans that are not converged, so a last-bit difference
+in a gradient can lead to another plan (drone, one model, 50 states: 2 of 50 returns identical,
+S 22 % against 26 %; docs/benchmarks.md, session 10). Same kernel, same result.
+
 Optimiser: the K simulated trajectories are optimised at once. Every start of every trajectory is a
 row of one batched bounded quasi-Newton run (:func:`esrl.derivers.qspd.maximize_box`: the
 two-metric projection method with, for H*m > 16 variables, an L-BFGS metric on the free
