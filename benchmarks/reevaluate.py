@@ -10,6 +10,9 @@ reference returns R_t^o of its own metrics.json (the same trajectory optimisatio
 setting). OUT_DIR/<job>/ gets metrics.json (the original with the new evaluation) and
 .hydra/config.yaml (the config with the overrides), so ``python -m esrl.report OUT_DIR`` builds
 the tables. With the same settings the numbers equal the original run's (same seed, same result).
+A run whose evaluation never finished (model.json but no metrics.json) is evaluated with
+``--references OTHER_JOB``: the reference returns R_t^o of another finished run on the same env and
+evaluation states (checked: the same env and eval settings in both configs).
 A key missing from an older run's config takes today's default: runs saved before RSPD's
 ``path_weight`` existed (session 4 and earlier) need ``deriver.path_weight=0`` to be reproduced.
 """
@@ -31,9 +34,9 @@ from esrl.io.atomic import read_json, write_json_atomic
 from esrl.models.serialization import load_symbolic_v
 
 
-def job_dirs(root: Path) -> list[Path]:
+def job_dirs(root: Path, need_metrics: bool = True) -> list[Path]:
     found = [p.parent.parent for p in root.rglob(".hydra/config.yaml")]
-    jobs = [j for j in found if (j / "model.json").exists() and (j / "metrics.json").exists()]
+    jobs = [j for j in found if (j / "model.json").exists() and (not need_metrics or (j / "metrics.json").exists())]
     return sorted(jobs, key=lambda j: (len(j.parts), j.name.zfill(6), str(j)))
 
 
@@ -51,11 +54,34 @@ def reference_of(metrics: dict) -> np.ndarray | None:
         return R * O / 100.0
 
 
-def reevaluate(job: Path, out: Path, overrides: list[str]) -> dict:
+def borrowed_metrics(job: Path, ref_job: Path) -> dict:
+    """The metrics of ``ref_job`` for an unfinished ``job``: only its per-trajectory reference
+    returns and statuses are used, so the two must share the env and the evaluation states."""
+    a, b = (OmegaConf.load(j / ".hydra/config.yaml") for j in (job, ref_job))
+    for key in ("env", "eval"):
+        if OmegaConf.to_container(a[key], resolve=True) != OmegaConf.to_container(b[key], resolve=True):
+            raise SystemExit(f"--references {ref_job}: its {key} config differs from {job}'s, so its reference "
+                             f"returns are not for the same evaluation states")
+    ref = read_json(ref_job / "metrics.json")
+    per = ref.get("per_trajectory", {})
+    return {"per_trajectory": {k: per[k] for k in ("reference_return", "reference_status", "return",
+                                                   "optimality_percent") if k in per},
+            "aggregate": {k: v for k, v in ref.get("aggregate", {}).items() if k == "n_reference_failed"},
+            "references_from": str(ref_job)}
+
+
+def reevaluate(job: Path, out: Path, overrides: list[str], ref_job: Path | None = None) -> dict:
     cfg = OmegaConf.merge(OmegaConf.load(job / ".hydra/config.yaml"), OmegaConf.from_dotlist(overrides))
     p = pipeline.prepare(cfg)  # config errors surface here, before any simulation
-    original = read_json(job / "metrics.json")
+    if (job / "metrics.json").exists():
+        original = read_json(job / "metrics.json")
+    elif ref_job is not None:
+        original = borrowed_metrics(job, ref_job)
+    else:
+        raise SystemExit(f"{job} has no metrics.json (an unfinished run): pass --references OTHER_JOB")
     model = load_symbolic_v(job / "model.json")
+    if not original.get("regression") and (job / "regression.json").exists():  # an unfinished run's fit details
+        original["regression"] = read_json(job / "regression.json")
     horizon = (original.get("regression") or {}).get("horizon")
     if horizon is not None and getattr(p.deriver.config, "horizon_from_model", False):
         p.deriver.config.horizon = pipeline.model_horizon(p.deriver.config, horizon)
@@ -84,15 +110,17 @@ def main() -> None:
     ap.add_argument("runs", type=Path, help="a run directory or a sweep directory of runs")
     ap.add_argument("out", type=Path, help="where the re-evaluated runs go (one sub-directory a job)")
     ap.add_argument("overrides", nargs="*", help="dotlist overrides, e.g. deriver.model=rk4")
+    ap.add_argument("--references", type=Path, default=None,
+                    help="a finished run whose reference returns serve runs without metrics.json")
     a = ap.parse_args()
-    jobs = job_dirs(a.runs)
+    jobs = job_dirs(a.runs, need_metrics=a.references is None)
     if not jobs:
         raise SystemExit(f"no finished runs (.hydra/config.yaml + model.json + metrics.json) under {a.runs}")
     if a.out.resolve() == a.runs.resolve():
         raise SystemExit("OUT must differ from the runs' directory (the original metrics are kept)")
     for job in jobs:
         rel = job.relative_to(a.runs) if job != a.runs else Path(job.name)
-        r = reevaluate(job, a.out / rel, a.overrides)
+        r = reevaluate(job, a.out / rel, a.overrides, a.references)
         g = r["aggregate"]
         print(f"{rel}: S {g['success_percent']:.1f} %, median R {g['median_return']:.2f}, "
               f"mean/median O {g['mean_optimality_percent']} / {g['median_optimality_percent']}, "

@@ -302,6 +302,10 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
         # process CPU of the whole stage (the fit and the post-fit diagnostics; regress_s is the fit's wall time)
         timings["regress_cpu_s"] = time.process_time() - c0
 
+    if sr_info is not None and cfg.output.save_model:
+        # the fit's details (e.g. the horizon H that RSPD uses) beside model.json, so that a run
+        # interrupted during its evaluation can be evaluated again (benchmarks/reevaluate.py)
+        write_json_atomic(job_dir / "regression.json", _jsonable(sr_info))
     horizon = (sr_info or {}).get("horizon")
     if horizon is not None and getattr(p.deriver.config, "horizon_from_model", False):
         p.deriver.config.horizon = model_horizon(p.deriver.config, horizon)

@@ -323,3 +323,22 @@ def test_reevaluate_reproduces_a_run_and_applies_overrides(esrl_cli, tmp_path):
     rn = np.array(other["per_trajectory"]["return"]) * np.array(other["per_trajectory"]["optimality_percent"])
     np.testing.assert_allclose(rn, ro, rtol=1e-12)
     assert "deriver.actions=[[-0.5,0.5]]" in other["overrides"]
+
+    # a run interrupted during its evaluation (no metrics.json): its fit details were saved beside
+    # model.json, and --references lends it the reference returns of a finished run
+    import shutil
+
+    assert _metrics(run)["regression"]["horizon"] == json.loads((run / "regression.json").read_text())["horizon"]
+    cut = tmp_path / "unfinished" / "0"
+    shutil.copytree(run, cut)
+    (cut / "metrics.json").unlink()
+    refused = subprocess.run([sys.executable, str(script), str(cut.parent), str(tmp_path / "u0")],
+                             capture_output=True, text=True)
+    assert refused.returncode != 0 and "no finished runs" in refused.stderr
+    p = subprocess.run([sys.executable, str(script), str(cut.parent), str(tmp_path / "u1"), "--references", str(run)],
+                       capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    lent = _metrics(tmp_path / "u1" / "0")
+    assert lent["per_trajectory"]["return"] == orig["per_trajectory"]["return"]
+    assert lent["per_trajectory"]["optimality_percent"] == orig["per_trajectory"]["optimality_percent"]
+    assert lent["regression"]["horizon"] == orig["regression"]["horizon"]
