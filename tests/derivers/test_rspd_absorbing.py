@@ -146,3 +146,29 @@ def test_absorbing_config():
     with pytest.raises(ConfigError, match="absorbing"):
         RSPDConfig(absorbing=True, gamma=1.0)
     RSPDConfig(absorbing=True, gamma=0.99)
+
+
+def test_crash_aware_drone_preset_composes_into_a_valid_run():
+    """experiment=table5_7_crash_aware: Table 5.7's sweep with session 9/10's best setting on top."""
+    from hydra import compose, initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+    from omegaconf import OmegaConf
+
+    from esrl.pipeline import prepare
+    from esrl.schema import register_schema
+
+    register_schema()
+    esrl.registry.load_all_plugins()
+    GlobalHydra.instance().clear()
+    with initialize_config_module(config_module="esrl.conf", version_base="1.3"):
+        h = compose("config", overrides=["experiment=table5_7_crash_aware"], return_hydra_config=True)
+        c = compose("config", overrides=["experiment=table5_7_crash_aware"])
+    GlobalHydra.instance().clear()
+    assert str(h.hydra.sweeper.params.replicate) == "range(0,15)"
+    OmegaConf.resolve(c)
+    assert c.env.name == "drone" and c.learner.n_train_trajectories == 15  # Table 5.6 otherwise
+    assert c.learner.gamma == c.deriver.gamma == 0.99 and c.learner.absorbing_samples == 500
+    assert c.fitter.base_config.coef_bound is None
+    assert (c.deriver.model, c.deriver.iterations, c.deriver.absorbing) == ("rk4", 300, True)
+    p = prepare(c)
+    assert p.deriver.config.min_model_horizon == 32 and list(p.deriver.config.state_penalty_dims) == [3, 4, 5]
