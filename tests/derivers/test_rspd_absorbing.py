@@ -169,6 +169,6 @@ def test_crash_aware_drone_preset_composes_into_a_valid_run():
     assert c.env.name == "drone" and c.learner.n_train_trajectories == 15  # Table 5.6 otherwise
     assert c.learner.gamma == c.deriver.gamma == 0.99 and c.learner.absorbing_samples == 500
     assert c.fitter.base_config.coef_bound is None
-    assert (c.deriver.model, c.deriver.iterations, c.deriver.absorbing) == ("rk4", 300, True)
+    assert (c.deriver.model, c.deriver.iterations, c.deriver.absorbing) == ("rk4", 1000, True)
     p = prepare(c)
     assert p.deriver.config.min_model_horizon == 32 and list(p.deriver.config.state_penalty_dims) == [3, 4, 5]
