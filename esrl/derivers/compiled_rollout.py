@@ -40,11 +40,7 @@ import weakref
 
 import numpy as np
 
-from esrl.registry import ConfigError
-
 log = logging.getLogger(__name__)
-
-KERNELS = ("auto", "numba", "numpy")
 
 #: relative agreement the compiled F and Jacobian must reach against numpy's on the check points
 CHECK_RTOL = 1e-12
@@ -54,13 +50,6 @@ def fill(buf, y, u):
     r = f({args})
 {writes}
 """
-
-
-def check_kernel(kernel: str, what: str = "deriver.kernel") -> str:
-    if kernel not in KERNELS:
-        raise ConfigError(f"{what} = {kernel!r} is invalid: must be one of {', '.join(repr(k) for k in KERNELS)} "
-                          f"(the compiled plan rollout, 'auto' = compiled when numba is installed)")
-    return kernel
 
 
 class StageTape:
@@ -327,24 +316,22 @@ def _build(ms) -> StageRollout | None:
     args = ", ".join([f"y[{j}]" for j in range(n)] + [f"u[{j}]" for j in range(m)])
     writes = "\n".join(f"    buf[{int(e)}] = r[{q}]" for q, e in enumerate(fj.var_idx))
     fill_src = _FILL_TEMPLATE.format(args=args, writes=writes)
+    const_buf = np.zeros(fj.size)  # F and the Jacobian entries; the constant ones filled once
+    const_buf[fj.const_idx] = fj.const_val
     key = (_scalar_source(fj._f, "_fj_scalar"), fill_src, n, m)
     if key not in _KERNELS:
         f = scalar_function(fj._f, "_fj_scalar")
-        if f is None:
-            _KERNELS[key] = None
-        else:
+        kernels = None
+        if f is not None:
             ns = {"f": f}
             exec(compile(fill_src, "<esrl.derivers.compiled_rollout fill>", "exec"), ns)  # generated above
             fill = nb.njit(cache=False)(ns["fill"])
-            const_buf = np.zeros(fj.size)
-            const_buf[fj.const_idx] = fj.const_val
-            _KERNELS[key] = (_Kernels(fill, n, m), fill) if _fill_matches(ms, fill, const_buf) else None
-    found = _KERNELS[key]
-    if found is None:
+            if _fill_matches(ms, fill, const_buf):
+                kernels = _Kernels(fill, n, m)
+        _KERNELS[key] = kernels
+    kernels = _KERNELS[key]
+    if kernels is None:
         return None
-    kernels, _ = found
-    const_buf = np.zeros(fj.size)
-    const_buf[fj.const_idx] = fj.const_val
     nc = n + m  # Jacobian entry e >= n is (row, col) = divmod(e - n, n + m) of [dF/dx, dF/du]
     jvar = np.array([e for e in fj.var_idx if e >= n], dtype=np.int64)
     jconst = [(int(e), float(v)) for e, v in zip(fj.const_idx, fj.const_val) if e >= n]

@@ -85,7 +85,6 @@ import numpy as np
 
 from esrl.derivers import compiled_rollout
 from esrl.derivers.base import Deriver
-from esrl.derivers.compiled_rollout import check_kernel
 from esrl.derivers.box_penalty import BoxPenalty
 from esrl.derivers.baseline import check_gamma
 from esrl.derivers.model_step import ModelStep, check_method, require_symbolic, value_and_grad
@@ -94,12 +93,13 @@ from esrl.envs.base import check_state_indices
 from esrl.models.absorbing import AbsorbingV
 from esrl.models.box_clipped import BoxClippedV
 from esrl.registry import ConfigError, register
-from esrl.trajopt.kernels import numba_module
+from esrl.trajopt.kernels import use_numba
 
 
 class DenseStepJacobians:
     """The step Jacobians Jx (Hm, N, n, n) and Ju (Hm, N, n, m) of a numpy rollout, zero for the
-    steps beyond a row's length; ``vjp`` as :meth:`esrl.derivers.compiled_rollout.StageTape.vjp`."""
+    steps beyond a row's length; ``vjp`` and ``adjoint`` as those of
+    :class:`esrl.derivers.compiled_rollout.StageTape`."""
 
     def __init__(self, Jx: np.ndarray, Ju: np.ndarray):
         self.Jx, self.Ju = Jx, Ju
@@ -108,11 +108,45 @@ class DenseStepJacobians:
         """(lambda . Ju_k (N, m), lambda . Jx_k (N, n)) for the step from x_k to x_{k+1}."""
         return np.einsum("bi,bij->bj", lam, self.Ju[k]), np.einsum("bi,bij->bj", lam, self.Jx[k])
 
+    def adjoint(self, L, term, drdx, drdu, path_weight, Rs, AXN, AX, AU, dpen, J, G) -> None:
+        """The backward pass of :func:`plan_value_and_grad` (the module docstring's recursion), as
+        :meth:`esrl.derivers.compiled_rollout.StageTape.adjoint`: G (N, H, m) and the path rewards
+        of J (N,) filled in place; ``Rs``, ``AXN``, ``AX``, ``AU`` None when path_weight is 0,
+        ``dpen`` None without a penalty."""
+        lam = np.zeros_like(term)
+        Lmin, Lmax = int(L.min()), int(L.max())
+        every = slice(None)  # rows selected by a mask that is all true: the same arithmetic, no copies
+        for k in range(Lmax, 0, -1):  # step k: x_k = f(x_{k-1}, u_k) with u_k = P[:, k - 1]
+            if dpen is not None:
+                lam -= dpen[k - 1]
+            # rows whose last step is k, and (with path_weight) rows whose step k is before their last
+            end = every if Lmin == Lmax == k else (L == k if Lmin <= k else None)
+            mid = (every if k < Lmin else (L > k if k < Lmax else None)) if path_weight else None
+            if end is not None and end is not every and not end.any():
+                end = None
+            if mid is not None and mid is not every and not mid.any():
+                mid = None
+            if end is not None:
+                lam[end] += term[end]
+            if mid is not None:
+                J[mid] += path_weight * Rs[k - 1, mid]
+                lam[mid] += path_weight * AXN[k - 1, mid]
+            G[:, k - 1], lam = self.vjp(k - 1, lam)
+            if end is not None:
+                G[end, k - 1] += drdu[end]
+            if mid is not None:
+                G[mid, k - 1] += path_weight * AU[k - 1, mid]
+            if end is not None:
+                lam[end] += drdx[end]
+            if mid is not None:
+                lam[mid] += path_weight * AX[k - 1, mid]
+
 
 def plan_rollout(ms: ModelStep, X0: np.ndarray, P: np.ndarray, L: np.ndarray, jacobians: bool):
     """States x_0..x_Hm (Hm + 1, N, n) of plans P (N, H, m) from X0, Hm = max(L) (rows beyond
-    their length hold their last state); with ``jacobians`` also an object whose ``vjp(k, lam)``
-    gives the adjoint products of step k (zero for the steps beyond a row's length), else None.
+    their length hold their last state); with ``jacobians`` also an object whose ``adjoint``
+    runs the backward pass of plan_value_and_grad and whose ``vjp(k, lam)`` gives the adjoint
+    products of step k (zero for the steps beyond a row's length), else None.
     The compiled rollout of ``ms.rollout_kernel`` (esrl.derivers.compiled_rollout) when it has
     one, else ModelStep's numpy step."""
     kern = getattr(ms, "rollout_kernel", None)
@@ -208,7 +242,6 @@ def plan_value_and_grad(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: n
     v, gv = value_and_grad(model, xL)
     J = r + gamma * v
     G = np.zeros((N, H, m))
-    lam = np.zeros_like(X0)
     term = drdxn + gamma * gv
     if path_weight:
         Rs, AX, AU, AXN = _step_rewards(ms, xs, P, gradients=True)
@@ -217,36 +250,8 @@ def plan_value_and_grad(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: n
         pen, dpen = penalty.value_and_grad(xs[1:])
         J -= np.sum(pen * alive, axis=0)
         dpen *= alive[:, :, None]
-    if hasattr(jac, "adjoint"):  # the compiled rollout: the same backward pass in one call
-        jac.adjoint(L, term, drdx, drdu, path_weight, *((Rs, AXN, AX, AU) if path_weight else (None,) * 4),
-                    dpen if penalty is not None else None, J, G)
-        return J, G
-    Lmin, Lmax = int(L.min()), int(L.max())
-    every = slice(None)  # rows selected by a mask that is all true: the same arithmetic, no copies
-    for k in range(Lmax, 0, -1):  # step k: x_k = f(x_{k-1}, u_k) with u_k = P[:, k - 1]
-        if penalty is not None:
-            lam -= dpen[k - 1]
-        # rows whose last step is k, and (with path_weight) rows whose step k is before their last
-        end = every if Lmin == Lmax == k else (L == k if Lmin <= k else None)
-        mid = (every if k < Lmin else (L > k if k < Lmax else None)) if path_weight else None
-        if end is not None and end is not every and not end.any():
-            end = None
-        if mid is not None and mid is not every and not mid.any():
-            mid = None
-        if end is not None:
-            lam[end] += term[end]
-        if mid is not None:
-            J[mid] += path_weight * Rs[k - 1, mid]
-            lam[mid] += path_weight * AXN[k - 1, mid]
-        G[:, k - 1], lam = jac.vjp(k - 1, lam)
-        if end is not None:
-            G[end, k - 1] += drdu[end]
-        if mid is not None:
-            G[mid, k - 1] += path_weight * AU[k - 1, mid]
-        if end is not None:
-            lam[end] += drdx[end]
-        if mid is not None:
-            lam[mid] += path_weight * AX[k - 1, mid]
+    jac.adjoint(L, term, drdx, drdu, path_weight, *((Rs, AXN, AX, AU) if path_weight else (None,) * 4),
+                dpen if penalty is not None else None, J, G)
     return J, G
 
 
@@ -321,9 +326,7 @@ class RSPDConfig:
     def __post_init__(self) -> None:
         check_gamma(self.gamma)
         check_method(self.model)
-        check_kernel(self.kernel)
-        if self.kernel == "numba" and numba_module() is None:
-            raise ConfigError("kernel = 'numba' needs the numba package (pip install numba); use 'auto' or 'numpy'")
+        use_numba(self.kernel, "kernel")  # a valid name, and numba installed if it is required
         for name, low in (("horizon", 1), ("iterations", 1), ("random_starts", 0), ("min_horizon", 1), ("memory", 1),
                           ("min_model_horizon", 1)):
             v = getattr(self, name)

@@ -56,21 +56,23 @@ def numba_module():
     return _NUMBA or None
 
 
-def check_kernel(kernel: str) -> str:
+def check_kernel(kernel: str, what: str = "solver.kernel") -> str:
+    """``kernel`` if it is one of KERNELS, else a ConfigError naming the option ``what``."""
     if kernel not in KERNELS:
-        raise ConfigError(f"solver.kernel = {kernel!r} is invalid; valid: {', '.join(KERNELS)}")
+        raise ConfigError(f"{what} = {kernel!r} is invalid; valid: {', '.join(KERNELS)}")
     return kernel
 
 
-def use_numba(kernel: str) -> bool:
-    """Whether the compiled kernels are to be used for ``solver.kernel``: ``numpy`` never, ``auto``
-    if numba can be imported, ``numba`` always (a ConfigError if it is not installed)."""
-    check_kernel(kernel)
+def use_numba(kernel: str, what: str = "solver.kernel") -> bool:
+    """Whether compiled kernels are to be used for the option ``what`` (``solver.kernel`` here, RSPD's
+    ``kernel``): ``numpy`` never, ``auto`` if numba can be imported, ``numba`` always (a
+    ConfigError if it is not installed)."""
+    check_kernel(kernel, what)
     if kernel == "numpy":
         return False
     if numba_module() is None:
         if kernel == "numba":
-            raise ConfigError("solver.kernel = 'numba' needs the numba package (pip install numba); "
+            raise ConfigError(f"{what} = 'numba' needs the numba package (pip install numba); "
                               "use 'auto' or 'numpy'")
         return False
     return True

@@ -127,5 +127,5 @@ def test_rspd_kernels_give_the_same_closed_loop():
 
 
 def test_kernel_option_is_checked():
-    with pytest.raises(ConfigError, match="kernel = 'fast' is invalid.*'auto', 'numba', 'numpy'"):
+    with pytest.raises(ConfigError, match="kernel = 'fast' is invalid; valid: auto, numba, numpy"):
         esrl.make("deriver", "rspd", kernel="fast")
