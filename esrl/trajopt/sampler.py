@@ -120,6 +120,20 @@ class TrajectoryDataset:
             failed_status=np.array([t.status for t in failed], dtype=str),
             gamma=float(gamma), dt=float(env.dt), meta=dict(meta or {}))
 
+    def merged(self, other: "TrajectoryDataset", meta: dict | None = None) -> "TrajectoryDataset":
+        """This data set followed by ``other``'s trajectories (their splits and failures kept);
+        both must come from the same env step (dt) and discount."""
+        if other.states.shape[1:] != self.states.shape[1:] or other.actions.shape[1:] != self.actions.shape[1:]:
+            raise ValueError(f"merged: state / action sizes differ ({self.states.shape[1:]}, "
+                             f"{self.actions.shape[1:]} against {other.states.shape[1:]}, {other.actions.shape[1:]})")
+        if other.dt != self.dt or other.gamma != self.gamma:
+            raise ValueError(f"merged: dt / gamma differ ({self.dt}, {self.gamma} against {other.dt}, {other.gamma})")
+        offset = len(self.traj_split)
+        kw = {k: np.concatenate([getattr(self, k), getattr(other, k)]) for k in self._ARRAYS}
+        kw["trajectory"] = np.concatenate([self.trajectory, other.trajectory + offset])
+        return TrajectoryDataset(**kw, gamma=self.gamma, dt=self.dt,
+                                 meta=dict(meta) if meta is not None else {**self.meta, "merged": other.meta})
+
     # --- views ---------------------------------------------------------------------------------
     def _mask(self, split: str) -> np.ndarray:
         if split not in SPLITS:
