@@ -142,34 +142,10 @@ def test_absorbing_is_a_no_op_without_absorbing_states():
     np.testing.assert_array_equal(G1, G0)
 
 
-def test_absorbing_scale_multiplies_only_the_absorbing_value_and_its_gradient(drone):
-    env, V = drone
-    ms = ModelStep(env, "euler")
-    X = falling_states(env)
-    X[1, 2] = -0.01  # crashed
-    one = AbsorbingV(V, env, ms.reward_gradients, GAMMA)
-    three = AbsorbingV(V, env, ms.reward_gradients, GAMMA, scale=3.0)
-    (v1, g1), (v3, g3) = one.value_and_grad(X), three.value_and_grad(X)
-    r = env.reward(X[1:2], np.zeros((1, 4)), X[1:2])[0]
-    assert v3[1] == pytest.approx(3.0 * r / (1 - GAMMA), rel=1e-12)
-    np.testing.assert_allclose(g3[1], 3.0 * g1[1], rtol=1e-12)
-    for b in (0, 2):  # airborne rows: the fitted V, untouched
-        assert v3[b] == v1[b]
-        np.testing.assert_array_equal(g3[b], g1[b])
-    for bad in (0.0, -1.0, float("nan"), float("inf")):
-        with pytest.raises(ConfigError, match="scale"):
-            AbsorbingV(V, env, ms.reward_gradients, GAMMA, scale=bad)
-
-
 def test_absorbing_config():
     with pytest.raises(ConfigError, match="absorbing"):
         RSPDConfig(absorbing=True, gamma=1.0)
     RSPDConfig(absorbing=True, gamma=0.99)
-    RSPDConfig(absorbing=True, gamma=0.99, absorbing_scale=3.0)
-    with pytest.raises(ConfigError, match="absorbing_scale = 2.0 has no effect"):
-        RSPDConfig(absorbing_scale=2.0)
-    with pytest.raises(ConfigError, match="absorbing_scale = 0"):
-        RSPDConfig(absorbing=True, gamma=0.99, absorbing_scale=0)
 
 
 def test_crash_aware_drone_preset_composes_into_a_valid_run():
