@@ -314,11 +314,6 @@ class RSPDConfig:
     #: valued rho(x, u_goal, x) / (1 - gamma) instead of the fitted V, which has never seen a crash
     #: away from the goal. Needs gamma < 1; False = thesis (the prediction ignores the freeze).
     absorbing: bool = False
-    #: multiplies the exact absorbing value (absorbing = true; beyond the thesis): a V fitted with
-    #: ModeABC decreases faster than the rewards (its cheap errors, weight w1, are the ones below the
-    #: Bellman target), e.g. about 3x the return-to-go on the drone's own training states, so next to
-    #: it the exact value of a crash is too mild and a dive looks cheap. 1 = the exact value
-    absorbing_scale: float = 1.0
     #: how plans are rolled out (a speed path; the same model): "auto" = compiled by numba when it
     #: is installed (esrl.derivers.compiled_rollout: one call for all rows and steps, the adjoint by
     #: reverse mode through the sparse stage Jacobians; equal to the numpy path up to rounding),
@@ -347,10 +342,6 @@ class RSPDConfig:
         if self.absorbing and not self.gamma < 1.0:
             raise ConfigError(f"absorbing = true needs gamma < 1 (the absorbing value is rho / (1 - gamma)); "
                               f"gamma = {self.gamma}")
-        if not (np.isfinite(self.absorbing_scale) and self.absorbing_scale > 0.0):
-            raise ConfigError(f"absorbing_scale = {self.absorbing_scale} is invalid: must be a finite number > 0")
-        if self.absorbing_scale != 1.0 and not self.absorbing:
-            raise ConfigError(f"absorbing_scale = {self.absorbing_scale} has no effect without absorbing = true")
         if not (np.isfinite(self.state_penalty) and self.state_penalty >= 0.0):
             raise ConfigError(f"state_penalty = {self.state_penalty} is invalid: must be a finite number >= 0")
         self.state_penalty_dims = check_state_indices("state_penalty_dims", self.state_penalty_dims, "all dims")
@@ -399,7 +390,7 @@ class RSPDDeriver(Deriver):
             self.model = BoxClippedV(model, env.state_low, env.state_high)
         self.frozen = None
         if c.absorbing:  # outside the clip: a crashed state is judged before it is clipped back into the box
-            self.model = AbsorbingV(self.model, env, self.ms.reward_gradients, c.gamma, c.absorbing_scale)
+            self.model = AbsorbingV(self.model, env, self.ms.reward_gradients, c.gamma)
             self.frozen = env.frozen
         self.penalty = (BoxPenalty(env.state_low, env.state_high, c.state_penalty_dims, c.state_penalty)
                         if c.state_penalty > 0 else None)

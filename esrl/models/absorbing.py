@@ -31,20 +31,16 @@ class AbsorbingV(VModel):
     """``model`` on the states the env can leave, the exact frozen value on the others.
 
     ``reward_gradients(X, U, Xn) -> (rho, d/dx, d/du, d/dx')`` is the deriver's reward model
-    (:meth:`esrl.derivers.model_step.ModelStep.reward_gradients`). ``scale`` multiplies the exact
-    value: a V fitted with ModeABC is steeper than the rewards (its cheap errors are the ones below
-    the Bellman target), so on the V's own scale a crash is worth more than rho / (1 - gamma)."""
+    (:meth:`esrl.derivers.model_step.ModelStep.reward_gradients`)."""
 
-    def __init__(self, model: VModel, env, reward_gradients, gamma: float, scale: float = 1.0):
+    def __init__(self, model: VModel, env, reward_gradients, gamma: float):
         if not (0.0 <= gamma < 1.0):
             raise ConfigError(f"gamma = {gamma} is invalid for the absorbing-state value "
                               f"rho / (1 - gamma): must be in [0, 1)")
-        if not (np.isfinite(scale) and scale > 0.0):
-            raise ConfigError(f"absorbing scale = {scale} is invalid: must be a finite number > 0")
         self.model = model
         self.env = env
         self._reward_gradients = reward_gradients
-        self.scale = float(scale) / (1.0 - gamma)
+        self.scale = 1.0 / (1.0 - gamma)
         self.u0 = absorbing_action(env)
         self.capabilities = model.capabilities
         self.actions = model.actions
