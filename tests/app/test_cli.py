@@ -342,3 +342,48 @@ def test_reevaluate_reproduces_a_run_and_applies_overrides(esrl_cli, tmp_path):
     assert lent["per_trajectory"]["return"] == orig["per_trajectory"]["return"]
     assert lent["per_trajectory"]["optimality_percent"] == orig["per_trajectory"]["optimality_percent"]
     assert lent["regression"]["horizon"] == orig["regression"]["horizon"]
+
+
+def test_aggregate_on_policy_adds_optimal_trajectories_from_visited_states(esrl_cli, tmp_path):
+    """benchmarks/aggregate_on_policy.py: the run's policy proposes states, the optimiser's
+    successful trajectories from them join the training split, V is fitted again and evaluated
+    with the run's own reference returns."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from esrl.trajopt.sampler import TrajectoryDataset
+
+    small = ["learner=trajopt", "regressor=sngp", "fitter=horizon", "deriver=baseline", "env/reward=pendulum_ch5",
+             "setup=pendulum", "learner.n_train_samples=40", "learner.n_train_trajectories=2",
+             "learner.n_test_samples=20", "learner.n_test_trajectories=1", "regressor.generations=10",
+             "regressor.population_size=60", "regressor.threads=1", "eval.n_initial_states=3",
+             "eval.optimality=true", "deriver.actions=[[-2.0,0.0,2.0]]"]
+    run = tmp_path / "run"
+    res = esrl_cli(*small, "hydra.run.dir=" + str(run))
+    assert res.returncode == 0, res.stderr
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "aggregate_on_policy.py"
+    out = tmp_path / "agg"
+    p = subprocess.run([sys.executable, str(script), str(run), str(out), "--starts", "3", "--every", "10",
+                        "--max-states", "4"], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    m = _metrics(out)
+    a = m["aggregation"]
+    assert 1 <= a["optimised"] <= min(4, a["proposed"]) and 0 <= a["ok"] <= a["optimised"]
+    before, after = TrajectoryDataset.load(run / "dataset.npz"), TrajectoryDataset.load(out / "dataset.npz")
+    assert after.n_trajectories("train") == before.n_trajectories("train") + a["ok"]
+    assert after.n_trajectories("test") == before.n_trajectories("test")
+    assert len(after.failed_status) == len(before.failed_status) + a["optimised"] - a["ok"]
+    n = len(before.states)
+    np.testing.assert_array_equal(after.states[:n], before.states)  # the original samples come first, unchanged
+    # the new trajectories start at visited states, not at the data set's quasi-random ones
+    new_x0 = after.traj_x0[len(before.traj_x0):]
+    assert not np.any(np.all(np.isclose(new_x0[:, None], before.traj_x0[None]), axis=2))
+    # evaluated on the run's evaluation states against the run's own reference returns
+    orig = _metrics(run)
+    assert m["per_trajectory"]["reference_return"] == orig["per_trajectory"]["reference_return"]
+    assert len(m["per_trajectory"]["return"]) == len(orig["per_trajectory"]["return"])
+    assert (out / "model.json").exists() and (out / "regression.json").exists()
+    bad = subprocess.run([sys.executable, str(script), str(run), str(tmp_path / "bad"), "--every", "0"],
+                         capture_output=True, text=True)
+    assert bad.returncode != 0 and "--every = 0" in bad.stderr
