@@ -10,6 +10,9 @@
 # * RSPD: the exact RK4 step, 32-step plans, V on the state box only, the Euler angles' box as a
 #   penalty, the plan's path rewards at weight 1, plans cut at a predicted crash (absorbing), up
 #   to 1000 plan iterations (100 give S 17.6 %, median O 44.85 %; 300: 22.0 %, 47.88 %).
+# Longer plans trade optimality for success (session 11, the same 15 models):
+#   deriver.min_model_horizon=96 deriver.iterations=300 gives S 35.5 %, median O 43.88 %, mean O
+#   52.22 %, at a similar evaluation time (median 325 s a model against 282 s).
 defaults:
   - table5_7
   - _self_
