@@ -39,6 +39,7 @@ from esrl.io.atomic import read_json, write_json_atomic
 from esrl.models.serialization import load_symbolic_v
 from esrl.trajopt.horizon import optimize
 from esrl.trajopt.sampler import TrajectoryDataset, quasi_random_states
+from reevaluate import reference_of  # benchmarks/reevaluate.py: JOB's R_t^o, also for older runs
 
 log = logging.getLogger("aggregate_on_policy")
 
@@ -77,9 +78,7 @@ def main() -> None:
     original = read_json(a.job / "metrics.json")
     ds = TrajectoryDataset.load(a.dataset or a.job / "dataset.npz")
     model = load_symbolic_v(a.job / "model.json")
-    horizon = (original.get("regression") or {}).get("horizon")
-    if horizon is not None and getattr(p.deriver.config, "horizon_from_model", False):
-        p.deriver.config.horizon = pipeline.model_horizon(p.deriver.config, horizon)
+    pipeline.use_model_horizon(p.deriver.config, (original.get("regression") or {}).get("horizon"))
     a.out.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
 
@@ -117,18 +116,16 @@ def main() -> None:
     model2, timings["regress_s"], sr_info = pipeline.fit_symbolic(p, None, int(cfg.seed), a.out, save=True)
     write_json_atomic(a.out / "regression.json", pipeline._jsonable(sr_info))
     h2 = sr_info.get("horizon")
-    if h2 is not None and getattr(p.deriver.config, "horizon_from_model", False):
-        p.deriver.config.horizon = pipeline.model_horizon(p.deriver.config, h2)
+    pipeline.use_model_horizon(p.deriver.config, h2)
     p.deriver.bind(p.env, model2)
     t0 = time.perf_counter()
     sim = simulate(p.env, p.deriver, p.x0, p.n_steps, value_fn=model2.value, batch_size=p.eval.batch_size)
     timings["simulate_s"] = time.perf_counter() - t0
-    per = original["per_trajectory"]
-    ref = np.asarray([np.nan if r is None else float(r) for r in per["reference_return"]])
-    metrics = summarize(p.env, sim.states, sim.rewards, runtimes=sim.runtimes, reference_returns=ref,
+    metrics = summarize(p.env, sim.states, sim.rewards, runtimes=sim.runtimes, reference_returns=reference_of(original),
                         window=p.eval.success_steps, band=p.eval.success_band)
-    metrics["per_trajectory"]["reference_return"] = per["reference_return"]
-    metrics["per_trajectory"]["reference_status"] = per.get("reference_status")
+    for key in ("reference_status", "reference_return"):  # the same references as JOB
+        if key in original.get("per_trajectory", {}):
+            metrics["per_trajectory"][key] = original["per_trajectory"][key]
     result = {**original, **metrics, "regression": sr_info, "learner_info": merged.summary(),
               "aggregated_from": str(a.job), "overrides": a.overrides,
               "aggregation": {"starts": a.starts, "every": a.every, "proposed": proposed, "optimised": len(X_visit),

@@ -83,8 +83,7 @@ def reevaluate(job: Path, out: Path, overrides: list[str], ref_job: Path | None 
     if not original.get("regression") and (job / "regression.json").exists():  # an unfinished run's fit details
         original["regression"] = read_json(job / "regression.json")
     horizon = (original.get("regression") or {}).get("horizon")
-    if horizon is not None and getattr(p.deriver.config, "horizon_from_model", False):
-        p.deriver.config.horizon = pipeline.model_horizon(p.deriver.config, horizon)
+    pipeline.use_model_horizon(p.deriver.config, horizon)
     p.deriver.bind(p.env, model)
     t0 = time.perf_counter()
     sim = simulate(p.env, p.deriver, p.x0, p.n_steps, value_fn=model.value, batch_size=p.eval.batch_size)

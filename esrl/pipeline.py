@@ -307,8 +307,7 @@ def run(cfg: DictConfig, job_dir: str | Path) -> dict:
         # interrupted during its evaluation can be evaluated again (benchmarks/reevaluate.py)
         write_json_atomic(job_dir / "regression.json", _jsonable(sr_info))
     horizon = (sr_info or {}).get("horizon")
-    if horizon is not None and getattr(p.deriver.config, "horizon_from_model", False):
-        p.deriver.config.horizon = model_horizon(p.deriver.config, horizon)
+    if use_model_horizon(p.deriver.config, horizon):
         log.info("deriver=%s: horizon H = %d from the fitted model (estimated %d)", p.deriver.plugin_name,
                  p.deriver.config.horizon, int(horizon))
     elif sr_info is not None and getattr(p.deriver.config, "horizon_from_model", False) \
@@ -412,6 +411,15 @@ def model_horizon(deriver_config, estimated) -> int:
     model, raised to the deriver's ``min_model_horizon`` (1 when it has none)."""
     floor = int(getattr(deriver_config, "min_model_horizon", 1))
     return max(1, floor, int(estimated))
+
+
+def use_model_horizon(deriver_config, estimated) -> bool:
+    """Set the deriver's plan length from the fitted model's estimated horizon (model_horizon)
+    when the deriver takes it (``horizon_from_model``) and the fit estimated one; whether it did."""
+    if estimated is None or not getattr(deriver_config, "horizon_from_model", False):
+        return False
+    deriver_config.horizon = model_horizon(deriver_config, estimated)
+    return True
 
 
 def fit_symbolic(p: Prepared, numeric_model: Any, seed: int, job_dir: Path, save: bool):

@@ -120,7 +120,7 @@ class TrajectoryDataset:
             failed_status=np.array([t.status for t in failed], dtype=str),
             gamma=float(gamma), dt=float(env.dt), meta=dict(meta or {}))
 
-    def merged(self, other: "TrajectoryDataset", meta: dict | None = None) -> "TrajectoryDataset":
+    def merged(self, other: "TrajectoryDataset") -> "TrajectoryDataset":
         """This data set followed by ``other``'s trajectories (their splits and failures kept);
         both must come from the same env step (dt) and discount."""
         if other.states.shape[1:] != self.states.shape[1:] or other.actions.shape[1:] != self.actions.shape[1:]:
@@ -131,8 +131,7 @@ class TrajectoryDataset:
         offset = len(self.traj_split)
         kw = {k: np.concatenate([getattr(self, k), getattr(other, k)]) for k in self._ARRAYS}
         kw["trajectory"] = np.concatenate([self.trajectory, other.trajectory + offset])
-        return TrajectoryDataset(**kw, gamma=self.gamma, dt=self.dt,
-                                 meta=dict(meta) if meta is not None else {**self.meta, "merged": other.meta})
+        return TrajectoryDataset(**kw, gamma=self.gamma, dt=self.dt, meta={**self.meta, "merged": other.meta})
 
     # --- views ---------------------------------------------------------------------------------
     def _mask(self, split: str) -> np.ndarray:

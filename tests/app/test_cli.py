@@ -369,7 +369,7 @@ def test_aggregate_on_policy_adds_optimal_trajectories_from_visited_states(esrl_
     assert p.returncode == 0, p.stderr
     m = _metrics(out)
     a = m["aggregation"]
-    assert 1 <= a["optimised"] <= min(4, a["proposed"]) and 0 <= a["ok"] <= a["optimised"]
+    assert 1 <= a["optimised"] <= min(4, a["proposed"]) and 1 <= a["ok"] <= a["optimised"]  # ok >= 1: the checks below see added trajectories
     before, after = TrajectoryDataset.load(run / "dataset.npz"), TrajectoryDataset.load(out / "dataset.npz")
     assert after.n_trajectories("train") == before.n_trajectories("train") + a["ok"]
     assert after.n_trajectories("test") == before.n_trajectories("test")
