@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from esrl.envs.rk_jacobians import integrate_with_jacobians
 from esrl.registry import ConfigError
 
 METHODS = ("euler", "rk4")
@@ -258,7 +259,6 @@ class ModelStep:
         mask = np.asarray(getattr(env, "wrap_mask", np.zeros(self.n, bool)), dtype=bool)
         self.wrap_mask = mask if mask.any() else None
         self._wrap_idx = np.flatnonzero(mask)
-        self._eye = np.eye(self.n)
         self._fj = _FJ(self.sym)
         if fused is not None and not isinstance(fused, (bool, np.bool_)):
             raise ValueError(f"fused = {fused!r} is invalid: must be None (automatic), True or False")
@@ -301,41 +301,7 @@ class ModelStep:
         U = np.atleast_2d(np.asarray(U, dtype=np.float64))
         if self._fused is not None:
             return self._fused.step_jac(X, U)
-        B, n = X.shape[0], self.n
-        h = self.h
-        eye = self._eye
-        Jx = Ju = None
-        for _ in range(self.substeps):
-            if self.method == "euler":
-                k, A, Bu = self._fj(X, U)
-                Sx = A
-                Sx *= h
-                Sx += eye
-                Su = Bu
-                Su *= h
-                k *= h
-                X = X + k
-            else:
-                k1, A1, B1 = self._fj(X, U)
-                k2, A2, B2 = self._fj(X + (0.5 * h) * k1, U)
-                d2x = A2 + (0.5 * h) * (A2 @ A1)
-                d2u = B2 + (0.5 * h) * (A2 @ B1)
-                k3, A3, B3 = self._fj(X + (0.5 * h) * k2, U)
-                d3x = A3 + (0.5 * h) * (A3 @ d2x)
-                d3u = B3 + (0.5 * h) * (A3 @ d2u)
-                k4, A4, B4 = self._fj(X + h * k3, U)
-                d4x = A4 + h * (A4 @ d3x)
-                d4u = B4 + h * (A4 @ d3u)
-                Sx = eye + (h / 6.0) * (A1 + 2.0 * d2x + 2.0 * d3x + d4x)
-                Su = (h / 6.0) * (B1 + 2.0 * d2u + 2.0 * d3u + d4u)
-                X = X + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            if Jx is None:
-                Jx, Ju = Sx, Su
-            else:
-                Ju = Sx @ Ju + Su
-                Jx = Sx @ Jx
-        if Jx is None:  # substeps >= 1 always; kept for safety
-            Jx, Ju = np.broadcast_to(eye, (B, n, n)).copy(), np.zeros((B, n, self.m))
+        X, Jx, Ju = integrate_with_jacobians(self._fj, X, U, self.h, self.substeps, self.method)
         return self._wrap(X), Jx, Ju
 
     def affine_parts(self, X: np.ndarray):

@@ -25,6 +25,8 @@ import numpy as np
 import sympy
 from sympy.printing.numpy import NumPyPrinter
 
+from esrl.envs.rk_jacobians import integrate_with_jacobians
+
 
 class wrap_angle(sympy.Function):
     """Angle wrapped into [-pi, pi): ((a + pi) mod 2 pi) - pi, with derivative 1.
@@ -291,44 +293,11 @@ class SymbolicModel:
         self._check_method(method)
         X = np.atleast_2d(np.asarray(X, dtype=np.float64))
         U = np.atleast_2d(np.asarray(U, dtype=np.float64))
-        B, n, m = len(X), self.n_states, self.n_actions
-        h = self.h
-        eye = np.broadcast_to(np.eye(n), (B, n, n))
-        Jx = Ju = None  # identity and zero before the first substep
-        for _ in range(self.substeps):
-            if method == "euler":
-                k = self.dynamics(X, U)
-                A, Bu = self.dynamics_jacobians(X, U)
-                Sx = eye + h * A
-                Su = h * Bu
-                X = X + h * k
-            else:
-                k1 = self.dynamics(X, U)
-                A1, B1 = self.dynamics_jacobians(X, U)
-                X2 = X + (0.5 * h) * k1
-                k2 = self.dynamics(X2, U)
-                A2, B2 = self.dynamics_jacobians(X2, U)
-                d2x = A2 + (0.5 * h) * (A2 @ A1)
-                d2u = B2 + (0.5 * h) * (A2 @ B1)
-                X3 = X + (0.5 * h) * k2
-                k3 = self.dynamics(X3, U)
-                A3, B3 = self.dynamics_jacobians(X3, U)
-                d3x = A3 + (0.5 * h) * (A3 @ d2x)
-                d3u = B3 + (0.5 * h) * (A3 @ d2u)
-                X4 = X + h * k3
-                k4 = self.dynamics(X4, U)
-                A4, B4 = self.dynamics_jacobians(X4, U)
-                d4x = A4 + h * (A4 @ d3x)
-                d4u = B4 + h * (A4 @ d3u)
-                Sx = eye + (h / 6.0) * (A1 + 2.0 * d2x + 2.0 * d3x + d4x)
-                Su = (h / 6.0) * (B1 + 2.0 * d2u + 2.0 * d3u + d4u)
-                X = X + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            if Jx is None:
-                Jx, Ju = Sx, Su
-            else:
-                Ju = Sx @ Ju + Su
-                Jx = Sx @ Jx
-        return X, Jx, Ju
+
+        def fj(X, U):
+            return (self.dynamics(X, U), *self.dynamics_jacobians(X, U))
+
+        return integrate_with_jacobians(fj, X, U, self.h, self.substeps, method)
 
     def reward(self, X: np.ndarray, U: np.ndarray, Xn: np.ndarray) -> np.ndarray:
         """rho(X, U, Xn) (B,), compiled from ``reward_expr``."""
@@ -342,3 +311,4 @@ class SymbolicModel:
 
     def __repr__(self) -> str:
         return f"SymbolicModel({type(self.env).__name__}, n={self.n_states}, m={self.n_actions}, dt={self.dt})"
+
