@@ -64,6 +64,16 @@ state x:
 4. the action u_cache[z] is applied and z <- z + 1 (so a fresh plan contributes its first
    action only).
 
+Rollout start (``first_plan = rollout``, beyond the thesis): a row without a plan to continue
+(its first decision, or its cached plan used up) gets, in place of its extra random start, a plan
+built by a closed loop on the prediction model: from x_0 = x, for k = 1..H, a short plan of
+``rollout_horizon`` steps is maximised (the same objective with that horizon, from the previous
+short plan shifted by one step and from the constant goal action), its first action becomes u_k
+and x_k = f^s(x_{k-1}, u_k). Why: on the drone the optimiser of a long plan (H ~ 96) started from
+random plans stops in crash local optima (J ~ -5e7 where the optimal trajectory's actions score
+-1.5e5 with the same V, model 0, state 0; docs/benchmarks.md, session 12); the short plans cannot
+see far but they hold the drone up, and their closed loop is a start near the good plan.
+
 Determinism: the random plans of a trajectory come from ``numpy.random.default_rng([seed, key])``
 where ``key`` is a 64-bit hash of the trajectory's initial state (the state given to ``reset``),
 so an episode gets the same random plans whatever batch it is simulated in.
@@ -90,7 +100,7 @@ from esrl.derivers.baseline import check_gamma
 from esrl.derivers.model_step import ModelStep, check_method, require_symbolic, value_and_grad
 from esrl.derivers.qspd import maximize_box
 from esrl.envs.base import check_state_indices
-from esrl.models.absorbing import AbsorbingV
+from esrl.models.absorbing import AbsorbingV, absorbing_action
 from esrl.models.box_clipped import BoxClippedV
 from esrl.registry import ConfigError, register
 from esrl.trajopt.kernels import use_numba
@@ -255,6 +265,10 @@ def plan_value_and_grad(ms: ModelStep, model, gamma: float, X0: np.ndarray, P: n
     return J, G
 
 
+#: the starts of a plan made without one to continue (RSPDConfig.first_plan)
+FIRST_PLANS = ("random", "rollout")
+
+
 @dataclass
 class RSPDConfig:
     #: plan length H (the thesis uses 2..40; the drone experiments ~32)
@@ -314,6 +328,11 @@ class RSPDConfig:
     #: valued rho(x, u_goal, x) / (1 - gamma) instead of the fitted V, which has never seen a crash
     #: away from the goal. Needs gamma < 1; False = thesis (the prediction ignores the freeze).
     absorbing: bool = False
+    #: the start of a plan made without one to continue (module docstring, "Rollout start"; beyond
+    #: the thesis): "random" = a random plan (thesis), "rollout" = the closed loop of short plans
+    first_plan: str = "random"
+    #: the plan length of the short plans of the rollout start
+    rollout_horizon: int = 10
     #: how plans are rolled out (a speed path; the same model): "auto" = compiled by numba when it
     #: is installed (esrl.derivers.compiled_rollout: one call for all rows and steps, the adjoint by
     #: reverse mode through the sparse stage Jacobians; equal to the numpy path up to rounding),
@@ -328,11 +347,14 @@ class RSPDConfig:
         check_method(self.model)
         use_numba(self.kernel, "kernel")  # a valid name, and numba installed if it is required
         for name, low in (("horizon", 1), ("iterations", 1), ("random_starts", 0), ("min_horizon", 1), ("memory", 1),
-                          ("min_model_horizon", 1)):
+                          ("min_model_horizon", 1), ("rollout_horizon", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or v < low:
                 raise ConfigError(f"{name} = {v} is invalid: must be an integer >= {low}")
             setattr(self, name, int(v))
+        if self.first_plan not in FIRST_PLANS:
+            raise ConfigError(f"first_plan = {self.first_plan!r} is invalid: valid values are "
+                              f"{', '.join(map(repr, FIRST_PLANS))}")
         if self.min_horizon > self.horizon:
             raise ConfigError(f"min_horizon = {self.min_horizon} is invalid: must be <= horizon = {self.horizon}")
         if isinstance(self.seed, bool) or int(self.seed) != self.seed or self.seed < 0:
@@ -423,6 +445,39 @@ class RSPDDeriver(Deriver):
         return plan_value_and_grad(self.ms, self.model, self.config.gamma, np.atleast_2d(X), P, L,
                                    self.config.path_weight, self.penalty, self.frozen)
 
+    def rollout_plan(self, X: np.ndarray) -> np.ndarray:
+        """The rollout start (module docstring) of plans of length ``horizon`` from the states X
+        (K, n): (K, H, m). Deterministic; each row's plan is independent of the other rows."""
+        c = self.config
+        X = np.atleast_2d(np.asarray(X, dtype=np.float64))
+        K, H, Hs, m = X.shape[0], c.horizon, c.rollout_horizon, self.env.n_actions
+        ms, model, pen, frozen, gamma, pw = self.ms, self.model, self.penalty, self.frozen, c.gamma, c.path_weight
+        goal = np.broadcast_to(np.tile(absorbing_action(self.env), Hs), (K, Hs * m))
+        lo = np.broadcast_to(np.tile(self.lo, Hs), (2 * K, Hs * m))
+        hi = np.broadcast_to(np.tile(self.hi, Hs), (2 * K, Hs * m))
+        Ls = np.full(2 * K, Hs)
+        plan = np.empty((K, H, m))
+        short = goal.copy()
+        x = X.copy()
+        ar = np.arange(K)
+        for k in range(H):
+            Xs = np.concatenate([x, x])
+
+            def fg(U, rows):
+                J, G = plan_value_and_grad(ms, model, gamma, Xs[rows], U.reshape(len(rows), Hs, m), Ls[rows], pw,
+                                           pen, frozen)
+                return J, G.reshape(len(rows), Hs * m)
+
+            with np.errstate(all="ignore"):  # a diverging prediction is just a bad plan
+                res = maximize_box(fg, np.concatenate([short, goal]), lo, hi, max_iter=c.iterations,
+                                   memory=c.memory, ftol=c.ftol, xtol=c.xtol, gtol=c.gtol)
+            F = np.where(np.isnan(res.f), -np.inf, res.f).reshape(2, K)
+            best = res.u.reshape(2, K, Hs * m)[np.argmax(F, axis=0), ar]
+            plan[:, k] = np.where(np.isfinite(best[:, :m]), best[:, :m], goal[:, :m])
+            x = ms.step(x, plan[:, k])
+            short = np.concatenate([best[:, m:], best[:, -m:]], axis=1)  # shifted, padded with its last action
+        return plan
+
     def act(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64)
         single = x.ndim == 1
@@ -456,6 +511,9 @@ class RSPDDeriver(Deriver):
                     shifted[i, len(rem):] = rem[-1]
         extra = self._random_plans()  # drawn every step, so each row's stream is its own
         shifted[~has_cache] = extra[~has_cache]
+        if c.first_plan == "rollout" and not has_cache.all():
+            fresh = np.flatnonzero(~has_cache)
+            shifted[fresh] = self.rollout_plan(X[fresh])
         starts.append(shifted)
         S = len(starts)
         P0 = np.concatenate(starts, axis=0)  # start-major: row s * K + i
