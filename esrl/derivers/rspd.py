@@ -328,6 +328,12 @@ class RSPDConfig:
     #: valued rho(x, u_goal, x) / (1 - gamma) instead of the fitted V, which has never seen a crash
     #: away from the goal. Needs gamma < 1; False = thesis (the prediction ignores the freeze).
     absorbing: bool = False
+    #: with ``absorbing``: how many steps a predicted absorbing state's reward counts, rho * steps
+    #: (beyond the thesis); null = rho / (1 - gamma), the discounted value. Why: the closed loop's
+    #: return is the undiscounted sum over the episode, in which a crash at step t holds its reward
+    #: for the remaining T - t steps (drone: ~250 of 300), while 1 / (1 - 0.99) = 100 prices a
+    #: crash near the goal as cheaper than it is (docs/benchmarks.md, session 13)
+    absorbing_steps: float | None = None
     #: the start of a plan made without one to continue (module docstring, "Rollout start"; beyond
     #: the thesis): "random" = a random plan (thesis), "rollout" = the closed loop of short plans
     first_plan: str = "random"
@@ -361,7 +367,10 @@ class RSPDConfig:
             raise ConfigError(f"seed = {self.seed} is invalid: must be an integer >= 0")
         if not (np.isfinite(self.path_weight) and 0.0 <= self.path_weight <= 1.0):
             raise ConfigError(f"path_weight = {self.path_weight} is invalid: must be a number in [0, 1]")
-        if self.absorbing and not self.gamma < 1.0:
+        if self.absorbing_steps is not None and not (np.isfinite(self.absorbing_steps) and self.absorbing_steps > 0):
+            raise ConfigError(f"absorbing_steps = {self.absorbing_steps} is invalid: must be a finite number > 0 "
+                              f"or null (rho / (1 - gamma))")
+        if self.absorbing and self.absorbing_steps is None and not self.gamma < 1.0:
             raise ConfigError(f"absorbing = true needs gamma < 1 (the absorbing value is rho / (1 - gamma)); "
                               f"gamma = {self.gamma}")
         if not (np.isfinite(self.state_penalty) and self.state_penalty >= 0.0):
@@ -412,7 +421,7 @@ class RSPDDeriver(Deriver):
             self.model = BoxClippedV(model, env.state_low, env.state_high)
         self.frozen = None
         if c.absorbing:  # outside the clip: a crashed state is judged before it is clipped back into the box
-            self.model = AbsorbingV(self.model, env, self.ms.reward_gradients, c.gamma)
+            self.model = AbsorbingV(self.model, env, self.ms.reward_gradients, c.gamma, c.absorbing_steps)
             self.frozen = env.frozen
         self.penalty = (BoxPenalty(env.state_low, env.state_high, c.state_penalty_dims, c.state_penalty)
                         if c.state_penalty > 0 else None)

@@ -33,14 +33,18 @@ class AbsorbingV(VModel):
     ``reward_gradients(X, U, Xn) -> (rho, d/dx, d/du, d/dx')`` is the deriver's reward model
     (:meth:`esrl.derivers.model_step.ModelStep.reward_gradients`)."""
 
-    def __init__(self, model: VModel, env, reward_gradients, gamma: float):
-        if not (0.0 <= gamma < 1.0):
+    def __init__(self, model: VModel, env, reward_gradients, gamma: float, steps: float | None = None):
+        """``steps``: count the frozen state's reward this many times instead of 1 / (1 - gamma)
+        (an undiscounted rest of the episode; RSPDConfig.absorbing_steps)."""
+        if steps is None and not (0.0 <= gamma < 1.0):
             raise ConfigError(f"gamma = {gamma} is invalid for the absorbing-state value "
                               f"rho / (1 - gamma): must be in [0, 1)")
+        if steps is not None and not (np.isfinite(steps) and steps > 0):
+            raise ConfigError(f"absorbing steps = {steps} is invalid: must be a finite number > 0")
         self.model = model
         self.env = env
         self._reward_gradients = reward_gradients
-        self.scale = 1.0 / (1.0 - gamma)
+        self.scale = 1.0 / (1.0 - gamma) if steps is None else float(steps)
         self.u0 = absorbing_action(env)
         self.capabilities = model.capabilities
         self.actions = model.actions

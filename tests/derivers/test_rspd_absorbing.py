@@ -172,3 +172,34 @@ def test_crash_aware_drone_preset_composes_into_a_valid_run():
     assert (c.deriver.model, c.deriver.iterations, c.deriver.absorbing) == ("rk4", 1000, True)
     p = prepare(c)
     assert p.deriver.config.min_model_horizon == 32 and list(p.deriver.config.state_penalty_dims) == [3, 4, 5]
+
+
+def test_absorbing_steps_counts_the_frozen_reward_that_many_times(drone):
+    """absorbing_steps = n values a crashed state rho(x, u0, x) * n (gamma no longer enters), and
+    RSPD's view of V uses it; a plan that crashes at its first step then scores
+    rho(x0, u1, x1) + gamma n rho(x1, u0, x1) (path_weight 0: last step only)."""
+    env, V = drone
+    ms = ModelStep(env, "euler")
+    X = falling_states(env)
+    X[1, 2] = -0.01
+    A = AbsorbingV(V, env, ms.reward_gradients, GAMMA, steps=250)
+    r = env.reward(X[1:2], np.zeros((1, 4)), X[1:2])[0]
+    assert A.value(X)[1] == pytest.approx(250 * r, rel=1e-12)
+    assert A.value(X)[0] == pytest.approx(V.value(X[:1])[0], rel=1e-15)
+    assert AbsorbingV(V, env, ms.reward_gradients, 1.0, steps=10).value(X)[1] == pytest.approx(10 * r, rel=1e-12)
+    d = esrl.make("deriver", "rspd", horizon=3, gamma=GAMMA, absorbing=True, absorbing_steps=250, model="euler",
+                  path_weight=0.0)
+    d.bind(env, V)
+    x0 = falling_states(env)[:1]
+    x0[0, 8] = 30.0  # falling at 30 m/s from 4 cm: on the ground after the first step
+    u = np.zeros((1, 3, 4))
+    x1 = ms.step(x0, u[:, 0])
+    assert env.frozen(x1)[0]
+    want = ms.reward(x0, u[:, 0], x1)[0] + GAMMA * 250 * env.reward(x1, np.zeros((1, 4)), x1)[0]
+    assert d.objective(x0, u)[0][0] == pytest.approx(want, rel=1e-12)
+
+
+@pytest.mark.parametrize("bad", [0, -5.0, float("inf")])
+def test_absorbing_steps_is_validated(bad):
+    with pytest.raises(ConfigError, match=rf"absorbing_steps = {bad} is invalid: must be a finite number > 0"):
+        RSPDConfig(absorbing=True, gamma=0.99, absorbing_steps=bad)
