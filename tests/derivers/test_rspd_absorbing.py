@@ -203,3 +203,27 @@ def test_absorbing_steps_counts_the_frozen_reward_that_many_times(drone):
 def test_absorbing_steps_is_validated(bad):
     with pytest.raises(ConfigError, match=rf"absorbing_steps = {bad} is invalid: must be a finite number > 0"):
         RSPDConfig(absorbing=True, gamma=0.99, absorbing_steps=bad)
+
+
+def test_rollout_drone_preset_composes_into_a_valid_run():
+    """experiment=table5_7_rollout: the crash-aware preset with session 13's RSPD settings on top."""
+    from hydra import compose, initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+    from omegaconf import OmegaConf
+
+    from esrl.pipeline import prepare
+    from esrl.schema import register_schema
+
+    register_schema()
+    esrl.registry.load_all_plugins()
+    GlobalHydra.instance().clear()
+    with initialize_config_module(config_module="esrl.conf", version_base="1.3"):
+        c = compose("config", overrides=["experiment=table5_7_rollout"])
+    GlobalHydra.instance().clear()
+    OmegaConf.resolve(c)
+    assert c.learner.gamma == c.deriver.gamma == 0.99 and c.deriver.absorbing and c.deriver.model == "rk4"
+    p = prepare(c)
+    d = p.deriver.config
+    assert (d.min_model_horizon, d.iterations, d.first_plan, d.rollout_horizon, d.absorbing_steps) == \
+        (96, 300, "rollout", 10, 250.0)
+    assert c.tag == "table5_7_rollout"
