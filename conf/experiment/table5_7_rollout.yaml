@@ -4,9 +4,9 @@
 # and a predicted crash's reward counted for 250 steps, about the rest of a 300-step episode
 # (deriver.absorbing_steps; 1 / (1 - 0.99) = 100 made crashing 0.3 m from the goal look cheap):
 #   python -m esrl -m experiment=table5_7_rollout
-# Measured on 9 models (SNGP seeds 0-8; docs/benchmarks.md, session 13): S 41.8 %, median O
-# 79.76 %, mean O 69.63 %; the same models with table5_7_crash_aware: 24.4 %, 54.07 %; with it
-# plus deriver.min_model_horizon=96 deriver.iterations=300: 34.9 %, 43.88 %, 52.04 %.
+# Measured on 11 models (SNGP seeds 0-10; docs/benchmarks.md, session 13): S 41.1 %, median O
+# 79.76 %, mean O 69.14 %; the same models with table5_7_crash_aware: 23.8 %, 54.07 %; with it
+# plus deriver.min_model_horizon=96 deriver.iterations=300: 35.6 %, 43.88 %, 52.16 %.
 defaults:
   - table5_7_crash_aware
   - _self_
