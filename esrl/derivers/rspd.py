@@ -454,13 +454,23 @@ class RSPDDeriver(Deriver):
         return plan_value_and_grad(self.ms, self.model, self.config.gamma, np.atleast_2d(X), P, L,
                                    self.config.path_weight, self.penalty, self.frozen)
 
+    def _flat_objective(self, X: np.ndarray, L: np.ndarray, H: int):
+        """fg(U, rows) for maximize_box: J and dJ/dU (rows, H m) of the flat plans U from the
+        states X[rows] with lengths L[rows]."""
+        c, m = self.config, self.env.n_actions
+
+        def fg(U, rows):
+            J, G = plan_value_and_grad(self.ms, self.model, c.gamma, X[rows], U.reshape(len(rows), H, m), L[rows],
+                                       c.path_weight, self.penalty, self.frozen)
+            return J, G.reshape(len(rows), H * m)
+        return fg
+
     def rollout_plan(self, X: np.ndarray) -> np.ndarray:
         """The rollout start (module docstring) of plans of length ``horizon`` from the states X
         (K, n): (K, H, m). Deterministic; each row's plan is independent of the other rows."""
         c = self.config
         X = np.atleast_2d(np.asarray(X, dtype=np.float64))
         K, H, Hs, m = X.shape[0], c.horizon, c.rollout_horizon, self.env.n_actions
-        ms, model, pen, frozen, gamma, pw = self.ms, self.model, self.penalty, self.frozen, c.gamma, c.path_weight
         goal = np.broadcast_to(np.tile(absorbing_action(self.env), Hs), (K, Hs * m))
         lo = np.broadcast_to(np.tile(self.lo, Hs), (2 * K, Hs * m))
         hi = np.broadcast_to(np.tile(self.hi, Hs), (2 * K, Hs * m))
@@ -469,21 +479,15 @@ class RSPDDeriver(Deriver):
         short = goal.copy()
         x = X.copy()
         ar = np.arange(K)
-        for k in range(H):
-            Xs = np.concatenate([x, x])
-
-            def fg(U, rows):
-                J, G = plan_value_and_grad(ms, model, gamma, Xs[rows], U.reshape(len(rows), Hs, m), Ls[rows], pw,
-                                           pen, frozen)
-                return J, G.reshape(len(rows), Hs * m)
-
+        for k in range(H):  # two starts per row: the shifted short plan, then the goal action
+            fg = self._flat_objective(np.concatenate([x, x]), Ls, Hs)
             with np.errstate(all="ignore"):  # a diverging prediction is just a bad plan
                 res = maximize_box(fg, np.concatenate([short, goal]), lo, hi, max_iter=c.iterations,
                                    memory=c.memory, ftol=c.ftol, xtol=c.xtol, gtol=c.gtol)
             F = np.where(np.isnan(res.f), -np.inf, res.f).reshape(2, K)
             best = res.u.reshape(2, K, Hs * m)[np.argmax(F, axis=0), ar]
-            plan[:, k] = np.where(np.isfinite(best[:, :m]), best[:, :m], goal[:, :m])
-            x = ms.step(x, plan[:, k])
+            plan[:, k] = best[:, :m]  # finite: maximize_box only moves a row along finite gradients
+            x = self.ms.step(x, plan[:, k])
             short = np.concatenate([best[:, m:], best[:, -m:]], axis=1)  # shifted, padded with its last action
         return plan
 
@@ -535,13 +539,7 @@ class RSPDDeriver(Deriver):
         flat0 = P0.reshape(N, H * m)
         lo[beyond] = flat0[beyond]
         hi[beyond] = flat0[beyond]
-        ms, model, pen, frozen = self.ms, self.model, self.penalty, self.frozen
-
-        def fg(U, rows):
-            J, G = plan_value_and_grad(ms, model, gamma, Xs[rows], U.reshape(len(rows), H, m), Ls[rows], pw, pen,
-                                       frozen)
-            return J, G.reshape(len(rows), H * m)
-
+        fg = self._flat_objective(Xs, Ls, H)
         # the shifted cached plan starts with the curvature scaling its optimisation ended with
         warm = np.concatenate([np.full(K * (S - 1), np.nan), np.where(has_cache, self._gamma, np.nan)])
         res = maximize_box(fg, flat0, lo, hi, max_iter=c.iterations, memory=c.memory,
@@ -559,7 +557,7 @@ class RSPDDeriver(Deriver):
             for j, i in enumerate(rows):
                 rem[j, :Lr[j]] = self.cache[i, self.index[i]:self.cache_len[i]]
             with np.errstate(all="ignore"):  # a diverging prediction is just a bad plan
-                v_cache[rows] = plan_value(ms, model, gamma, X[rows], rem, Lr, pw, pen, frozen)
+                v_cache[rows] = plan_value(self.ms, self.model, gamma, X[rows], rem, Lr, pw, self.penalty, self.frozen)
             v_cache = np.where(np.isnan(v_cache), -np.inf, v_cache)
         replace = ~has_cache | (v_cand >= v_cache)
         self.cache[replace] = p_cand[replace]
