@@ -730,15 +730,15 @@ def solve(problem: Problem, x0: np.ndarray, U0: np.ndarray, cfg: SolverConfig | 
         cs = p.stage_costs(Xs, Us)
         return cs if live is None else np.where(live[ids], cs, 0.0)
 
-    X = _rollout(p, x0, U, live)
-    c = costs(X, U, np.arange(B))
-    with np.errstate(invalid="ignore"):
-        c_mean = np.where(np.isfinite(c).all(axis=1), np.abs(c).mean(axis=1), 1.0)
-    if live is not None:
-        c_mean = c_mean * N / N_own
-    al = _AL(p, B, cfg.rho_init * (1.0 + c_mean), live, cfg.box_margin, cfg.box_margin_ramp, N_own)
     everything = np.arange(B)
-    J = al.objective(X, c, everything)
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverging start ends as "nonfinite"
+        X = _rollout(p, x0, U, live)
+        c = costs(X, U, everything)
+        c_mean = np.where(np.isfinite(c).all(axis=1), np.abs(c).mean(axis=1), 1.0)
+        if live is not None:
+            c_mean = c_mean * N / N_own
+        al = _AL(p, B, cfg.rho_init * (1.0 + c_mean), live, cfg.box_margin, cfg.box_margin_ramp, N_own)
+        J = al.objective(X, c, everything)
     mu = np.full(B, float(cfg.mu_init))
     kprev = np.zeros((B, N, m))
     K_last = np.zeros((B, N, m, p.n))
@@ -781,10 +781,13 @@ def solve(problem: Problem, x0: np.ndarray, U0: np.ndarray, cfg: SolverConfig | 
             gnorm = gnorm * N / N_own[idx]
         kprev[idx] = kff
         K_last[idx] = K
-        Xn, Un = _forward(p, x0[idx], Xi, Ui, kff, K, alphas, None if live is None else live[idx], cfg.kernel)
         Bi, A = len(idx), len(alphas)
-        cn = costs(Xn.reshape(Bi * A, N + 1, p.n), Un.reshape(Bi * A, N, m), np.repeat(idx, A))
-        Jn = al.objective(Xn.reshape(Bi * A, N + 1, p.n), cn, np.repeat(idx, A)).reshape(Bi, A)
+        # a long trial step can blow a rollout up; its cost is then not finite and it is rejected
+        # just below, so the overflow is expected and not worth a warning
+        with np.errstate(over="ignore", invalid="ignore"):
+            Xn, Un = _forward(p, x0[idx], Xi, Ui, kff, K, alphas, None if live is None else live[idx], cfg.kernel)
+            cn = costs(Xn.reshape(Bi * A, N + 1, p.n), Un.reshape(Bi * A, N, m), np.repeat(idx, A))
+            Jn = al.objective(Xn.reshape(Bi * A, N + 1, p.n), cn, np.repeat(idx, A)).reshape(Bi, A)
         Jn = np.where(np.isfinite(Jn), Jn, np.inf)
         best = Jn.argmin(axis=1)
         Jbest = Jn[np.arange(Bi), best]
@@ -874,8 +877,9 @@ def solve(problem: Problem, x0: np.ndarray, U0: np.ndarray, cfg: SolverConfig | 
             if cost_cap is not None:
                 over = cu_.sum(axis=1) > np.asarray(cost_cap, dtype=np.float64)[ui]
                 status[ui[over]] = "pruned"
-    cost = costs(X, U, everything).sum(axis=1)
-    ge, bv = violations(everything)
+    with np.errstate(over="ignore", invalid="ignore"):  # rows with status "nonfinite" included
+        cost = costs(X, U, everything).sum(axis=1)
+        ge, bv = violations(everything)
     return SolveResult(X=X, U=U, cost=cost, status=status.astype(str), goal_error=ge, box_violation=bv,
                        iterations=iters, outer=outer, K=K_last)
 

@@ -85,11 +85,13 @@ def pymoo_guesses(problem, x0: np.ndarray, n_out: int, rng: np.random.Generator,
 
     def cost_of(Z):
         U = expand(Z)
-        X = p.rollout(np.repeat(x0, len(U), axis=0), U)
-        c = p.stage_costs(X, U).sum(axis=1)
-        h = p.goal_residual(X[:, -1])
-        scale = 1.0 + np.abs(c) / N
-        J = c + goal_weight * scale * N * np.einsum("bi,bi->b", h, h)
+        # a diverging candidate costs 1e300 (below), so its overflow is not worth a warning
+        with np.errstate(over="ignore", invalid="ignore"):
+            X = p.rollout(np.repeat(x0, len(U), axis=0), U)
+            c = p.stage_costs(X, U).sum(axis=1)
+            h = p.goal_residual(X[:, -1])
+            scale = 1.0 + np.abs(c) / N
+            J = c + goal_weight * scale * N * np.einsum("bi,bi->b", h, h)
         return np.where(np.isfinite(J), J, 1e300)
 
     class _P(MooProblem):

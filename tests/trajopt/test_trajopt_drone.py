@@ -137,3 +137,22 @@ def test_drone_optimize_reaches_goal_verified_and_reproducible():
     assert np.all(t.states[:-1, 2] > 0)  # touches the ground only at the end
     again = optimize(env, x0, cfg, np.random.default_rng(0))[0]
     np.testing.assert_array_equal(again.actions, t.actions)
+
+
+def test_diverging_start_is_reported_nonfinite_without_numpy_warnings():
+    # a start whose rollout overflows ends with status "nonfinite" (and is retried by the
+    # sampler); the overflow itself is expected and must not flood the log with RuntimeWarnings
+    import warnings
+
+    from esrl.trajopt.ilqr import solve
+
+    env = drone()
+    p = Problem(env, 20)
+    x0 = np.array([[1.3, 0.8, 0.4, 0.1, -0.1, 0.05, 1e200, -0.1, 0.0, 0.2, -0.2, 0.1]])
+    ok_x0 = np.array([[1.3, 0.8, 0.4, 0.1, -0.1, 0.05, 0.2, -0.1, 0.0, 0.2, -0.2, 0.1]])
+    U0 = np.tile(env.goal_action, (2, 20, 1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        r = solve(p, np.vstack([x0, ok_x0]), U0, SolverConfig(max_iterations=5))
+    assert r.status[0] == "nonfinite"
+    assert r.status[1] != "nonfinite" and np.isfinite(r.cost[1])
