@@ -266,6 +266,39 @@ def test_parallel_jobs_compute_a_shared_stage_once(tmp_path):
     assert len(list(cache.glob("learn-*/index.json"))) == 1
 
 
+def test_optimality_bound_reproduces_the_run_and_bounds_its_optimality(tmp_path):
+    """benchmarks/optimality_bound.py: the run's closed loop and reference returns come out as the
+    run's own, replaying the reference's actions on env.step gives R_t^o back, and the best return
+    found is at least RSPD's and the reference's, so O_max >= O_t on every state."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    run = tmp_path / "run"
+    res = run_esrl([*ESRL_SMALL, "eval.n_initial_states=3", f"hydra.run.dir={run}"], tmp_path)
+    assert res.returncode == 0, res.stderr
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "optimality_bound.py"
+    out = tmp_path / "bound.json"
+    p = subprocess.run([sys.executable, str(script), str(run), "--out", str(out)], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    b, m = json.loads(out.read_text()), _metrics(run)["per_trajectory"]
+    np.testing.assert_allclose(b["reference_return"], m["reference_return"], rtol=1e-12)
+    np.testing.assert_allclose(b["rspd_return"], m["return"], rtol=1e-12)
+    np.testing.assert_allclose(b["optimality_percent"], m["optimality_percent"], rtol=1e-12)
+    cand = {k: np.array(v, dtype=float) for k, v in b["candidate_returns"].items()}
+    R_ref, R = np.array(b["reference_return"]), np.array(b["rspd_return"])
+    # polishing never loses return (up to the open-loop rounding drift of the upright pendulum)
+    assert np.all(cand["ref+polish"] >= R_ref - 1e-4 * np.abs(R_ref))
+    assert np.all(cand["rspd+polish"] >= R - 1e-4 * np.abs(R))
+    # the polished plans' returns, replayed independently on env.step
+    for k, v in b["polished_replayed_on_env_step"].items():
+        np.testing.assert_allclose(v, cand[k], rtol=1e-4)
+    best = np.array(b["best_return"])
+    assert np.all(best >= np.maximum(cand["ref"], cand["rspd"]))
+    assert np.all(np.array(b["optimality_max_percent"]) >= np.array(b["optimality_percent"]) - 1e-9)
+    assert "median O_max" in p.stdout
+
+
 def test_precomputed_references_are_used_by_the_run(tmp_path):
     """benchmarks/precompute_references.py fills the stage cache with the run's R_t^o, and the run
     (same overrides) loads them instead of optimising again."""
