@@ -4,9 +4,9 @@
 # and a predicted crash's reward counted for 250 steps, about the rest of a 300-step episode
 # (deriver.absorbing_steps; 1 / (1 - 0.99) = 100 made crashing 0.3 m from the goal look cheap):
 #   python -m esrl -m experiment=table5_7_rollout
-# Measured on 11 models (SNGP seeds 0-10; docs/benchmarks.md, session 13): S 41.1 %, median O
-# 79.76 %, mean O 69.14 %; the same models with table5_7_crash_aware: 23.8 %, 54.07 %; with it
-# plus deriver.min_model_horizon=96 deriver.iterations=300: 35.6 %, 43.88 %, 52.16 %.
+# Measured on all 15 models (python -m esrl -m experiment=table5_7_rollout hydra/launcher=joblib
+# hydra.launcher.n_jobs=2, 2 h 03 min from scratch on 2 cores; docs/benchmarks.md, session 14):
+# S 42.5 %, median O 83.57 %, mean O 69.58 %; with table5_7_crash_aware: 23.9 %, 53.99 %.
 defaults:
   - table5_7_crash_aware
   - _self_
