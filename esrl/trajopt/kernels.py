@@ -18,7 +18,8 @@ product, division, clip and comparison is the same IEEE operation (numba compile
 fast-math, so nothing is reassociated or fused), and NaN propagates as through ``np.maximum`` /
 ``np.minimum``. Every compiled function that calls the C library (sin, cos, pow, ...) or
 reproduces a numpy loop is checked against its numpy version on fixed points when it is built;
-if any bit differs (a numpy built with other math routines) the numpy code is used instead.
+if any bit differs (a numpy built with other math routines, or one that dispatches ``power``
+to its own AVX-512 routine, as numpy 2.4 does on such CPUs) the numpy code is used instead.
 ``tests/trajopt/test_kernels.py`` compares everything with the numpy paths.
 
 numba is a dependency of esrl (pyproject.toml); without it (or with ``solver.kernel = numpy``)

@@ -130,6 +130,16 @@ def test_kernel_config_and_fallbacks():
     assert all(k is None for k, _ in mag.row_kernels().values())  # auto: no derivative kernels either
 
 
+def numpy_pow_is_libm() -> bool:
+    """Whether numpy's float64 ``power`` rounds as the C library's ``pow`` (numba's) does. Not on
+    every machine: where numpy dispatches to its own SIMD pow (AVX-512), a compiled kernel that
+    calls pow cannot reproduce numpy bit for bit, so esrl must fall back to the numpy passes."""
+    import math
+
+    x = np.random.default_rng(3).uniform(0.01, 50.0, 2048)
+    return all(np.array_equal(np.power(x, e), np.array([math.pow(v, e) for v in x])) for e in (3.0, -1.5, 0.7))
+
+
 def test_scalar_translation_evaluates_powers_as_numpy():
     import sympy
 
@@ -141,7 +151,13 @@ def test_scalar_translation_evaluates_powers_as_numpy():
     assert "**" not in src and "return (" in src
     rng = np.random.default_rng(5)
     pts = np.ascontiguousarray(np.stack([rng.uniform(0.01, 50.0, 4000), rng.uniform(-3.0, 3.0, 4000)]))
+    # numpy's fast powers (x**2 as x * x, x**-1 as 1 / x, sqrt) compile bit-identically everywhere
+    fast = [x**2, 1 / x, sympy.sqrt(x), (x + 1)**-1.0, sympy.sin(x) * y**2 - 3, y / (sympy.sqrt(x**2 + 1) + 1)]
+    assert kernels.row_kernel(sympy.lambdify([x, y], fast, modules="numpy", cse=True), 2, pts[:, :64]) is not None
     k = kernels.row_kernel(f, 2, pts[:, :64])
+    if not numpy_pow_is_libm():  # the general powers x**3, x**y differ: the numpy code is kept
+        assert k is None
+        return
     assert k is not None  # bit-identical on the check points
     out = np.full((len(exprs) + 2, pts.shape[1]), -7.0)
     idx = np.arange(2, len(exprs) + 2)  # written by index: rows 0, 1 untouched
@@ -158,7 +174,9 @@ def test_compiled_derivatives_are_bit_identical():
     X = rng.uniform([-4.0, -30.0], [4.0, 30.0], (B, N + 1, 2))
     U = rng.uniform(-2.0, 2.0, (B, N, 1))
     pa, pb = Problem(env, N, kernel="numpy"), Problem(env, N, kernel="numba")
-    assert all(k is not None for k, _ in pb.row_kernels().values())
+    compiled = {name: k is not None for name, (k, _) in pb.row_kernels().items()}
+    # the RK4 Jacobians have no general power; the pseudo-Huber reward's derivatives do (x**-1.5)
+    assert compiled["jac"] and (all(compiled.values()) == numpy_pow_is_libm())
     assert all(k is None for k, _ in pa.row_kernels().values())
     da, db = pa.derivatives(X, U), pb.derivatives(X, U)
     for f in ("A", "Bu", "c", "cx", "cu", "cxx", "cuu", "cux"):
