@@ -1,6 +1,7 @@
 """Is a failing RSPD closed loop a search failure or a model failure? RSPD started on the optimum.
 
     python benchmarks/rspd_oracle_start.py RUN_DIR [dotlist overrides ...] --refs REFS.npz [--out FILE.json]
+    python benchmarks/rspd_oracle_start.py RUN_DIR --refs REFS.npz --refs-only   # the references alone
 
 For every evaluation initial state x0 of a finished run (its config, saved V model, estimated
 horizon H and per-state results), two questions are asked of RSPD's own objective J (the value
@@ -82,17 +83,22 @@ def main() -> None:
     ap.add_argument("overrides", nargs="*", help="dotlist overrides of the run's config")
     ap.add_argument("--refs", type=Path, required=True, help="reference trajectories (.npz), made if missing")
     ap.add_argument("--out", type=Path, default=None, help="write the per-state numbers here (JSON)")
+    ap.add_argument("--refs-only", action="store_true",
+                    help="only make REFS.npz (the run's config suffices: start it beside the run's fit)")
     a = ap.parse_args()
     esrl.registry.load_all_plugins()
     cfg = OmegaConf.merge(OmegaConf.load(a.run / ".hydra/config.yaml"), OmegaConf.from_dotlist(a.overrides))
     p = pipeline.prepare(cfg)
     if cfg.deriver.name != "rspd" or not hasattr(p.learner, "trajopt_config"):
         sys.exit("this diagnosis needs deriver=rspd and learner=trajopt (the reference trajectories)")
-    metrics = read_json(a.run / "metrics.json")
     env, x0, T = p.env, p.x0, int(p.n_steps)
     t0 = time.perf_counter()
     U_ref, ok = reference_trajectories(p, a.refs)
     t_ref = time.perf_counter() - t0
+    if a.refs_only:
+        print(f"{a.refs}: {int(ok.sum())}/{len(ok)} reference trajectories ok, {t_ref:.1f} s")
+        return
+    metrics = read_json(a.run / "metrics.json")
 
     model = load_symbolic_v(a.run / "model.json")
     pipeline.use_model_horizon(p.deriver.config, (metrics.get("regression") or {}).get("horizon"))
