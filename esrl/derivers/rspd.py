@@ -74,6 +74,15 @@ random plans stops in crash local optima (J ~ -5e7 where the optimal trajectory'
 -1.5e5 with the same V, model 0, state 0; docs/benchmarks.md, session 12); the short plans cannot
 see far but they hold the drone up, and their closed loop is a start near the good plan.
 
+Guide start (``guide_start = true``, beyond the thesis): a row without a plan to continue also
+gets the plan of the env's guide controller (``env.guide_action``, the drone's hand-tuned cascade
+that ``esrl.trajopt`` starts its optimisations from) in closed loop on the prediction model, as
+one more start; the plan kept is still the one of highest J, so V decides. Why: started on the
+optimal trajectory's first H actions, model 0 of Table 5.7 succeeds from 46 of 50 states where
+its own first plans succeed from 21, and at every failing state the optimal prefix scores higher
+in RSPD's own objective than the plan RSPD found (benchmarks/rspd_oracle_start.py;
+docs/benchmarks.md, session 16): the drone's failures are failures of the plan search.
+
 Determinism: the random plans of a trajectory come from ``numpy.random.default_rng([seed, key])``
 where ``key`` is a 64-bit hash of the trajectory's initial state (the state given to ``reset``),
 so an episode gets the same random plans whatever batch it is simulated in.
@@ -339,6 +348,10 @@ class RSPDConfig:
     first_plan: str = "random"
     #: the plan length of the short plans of the rollout start
     rollout_horizon: int = 10
+    #: one more start for a plan made without one to continue (module docstring, "Guide start";
+    #: beyond the thesis): the env's guide controller (``env.guide_action``, the drone's) in
+    #: closed loop on the prediction model. Needs an env with a guide controller
+    guide_start: bool = False
     #: how plans are rolled out (a speed path; the same model): "auto" = compiled by numba when it
     #: is installed (esrl.derivers.compiled_rollout: one call for all rows and steps, the adjoint by
     #: reverse mode through the sparse stage Jacobians; equal to the numpy path up to rounding),
@@ -400,6 +413,10 @@ class RSPDDeriver(Deriver):
 
     def check_env(self, env) -> None:
         require_symbolic(env, "deriver=rspd")
+        if self.config.guide_start and not callable(getattr(env, "guide_action", None)):
+            raise ConfigError(f"deriver=rspd: guide_start = true needs an env with a guide controller "
+                              f"(guide_action), which env={env.plugin_name} has not; valid: env=drone, "
+                              f"or guide_start = false")
         dims = self.config.state_penalty_dims
         if dims is not None and any(d >= env.n_states for d in dims):  # (BoxPenalty, built at bind, checks too late)
             raise ConfigError(f"deriver=rspd: state_penalty_dims = {list(dims)} is invalid for env={env.plugin_name}: "
@@ -491,6 +508,19 @@ class RSPDDeriver(Deriver):
             short = np.concatenate([best[:, m:], best[:, -m:]], axis=1)  # shifted, padded with its last action
         return plan
 
+    def guide_plan(self, X: np.ndarray) -> np.ndarray:
+        """The guide start (module docstring) of plans of length ``horizon`` from the states X
+        (K, n): the env's guide controller in closed loop on the prediction model, (K, H, m)."""
+        X = np.atleast_2d(np.asarray(X, dtype=np.float64))
+        plan = np.empty((X.shape[0], self.config.horizon, self.env.n_actions))
+        x = X.copy()
+        with np.errstate(all="ignore"):  # a diverging prediction is just a bad start
+            for k in range(plan.shape[1]):
+                plan[:, k] = np.clip(self.env.guide_action(x), self.lo, self.hi)
+                x = self.ms.step(x, plan[:, k])
+        # a non-finite action (from a diverged prediction) would poison the optimiser's row
+        return np.where(np.isfinite(plan), plan, (self.lo + self.hi) / 2)
+
     def act(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64)
         single = x.ndim == 1
@@ -528,6 +558,12 @@ class RSPDDeriver(Deriver):
             fresh = np.flatnonzero(~has_cache)
             shifted[fresh] = self.rollout_plan(X[fresh])
         starts.append(shifted)
+        i_shifted = len(starts) - 1
+        if c.guide_start and not has_cache.all():  # rows with a plan to continue: a duplicate of it
+            guided = shifted.copy()
+            fresh = np.flatnonzero(~has_cache)
+            guided[fresh] = self.guide_plan(X[fresh])
+            starts.append(guided)
         S = len(starts)
         P0 = np.concatenate(starts, axis=0)  # start-major: row s * K + i
         Xs = np.tile(X, (S, 1))
@@ -541,7 +577,8 @@ class RSPDDeriver(Deriver):
         hi[beyond] = flat0[beyond]
         fg = self._flat_objective(Xs, Ls, H)
         # the shifted cached plan starts with the curvature scaling its optimisation ended with
-        warm = np.concatenate([np.full(K * (S - 1), np.nan), np.where(has_cache, self._gamma, np.nan)])
+        warm = np.full(N, np.nan)
+        warm[i_shifted * K:(i_shifted + 1) * K] = np.where(has_cache, self._gamma, np.nan)
         res = maximize_box(fg, flat0, lo, hi, max_iter=c.iterations, memory=c.memory,
                            ftol=c.ftol, xtol=c.xtol, gtol=c.gtol, warm=warm if H * m > 16 else None)
         F = np.where(np.isnan(res.f), -np.inf, res.f).reshape(S, K)

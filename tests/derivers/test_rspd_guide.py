@@ -1,0 +1,75 @@
+"""RSPD's guide start (guide_start = true, beyond the thesis): the env's guide controller in closed
+loop on the prediction model as one more start of a plan made without one to continue."""
+import numpy as np
+import pytest
+
+import esrl
+from esrl import ConfigError
+from esrl.derivers import rspd as rspd_mod
+from test_rspd import env_and_v, states
+
+
+def drone_rspd(**kw):
+    env, V = env_and_v("drone")
+    d = esrl.make("deriver", "rspd", **{**dict(horizon=6, gamma=0.99, iterations=8, model="rk4"), **kw})
+    d.bind(env, V)
+    return env, V, d
+
+
+def test_guide_plan_is_the_guide_controller_in_closed_loop_on_the_model():
+    env, _, d = drone_rspd(guide_start=True)
+    X = states(env, "drone", 3, 8)
+    P = d.guide_plan(X)
+    assert P.shape == (3, 6, 4)
+    x = X.copy()
+    for k in range(6):  # independently: one row at a time, the exact RK4 step of the env
+        for i in range(3):
+            u = np.clip(env.guide_action(x[i:i + 1])[0], env.action_low, env.action_high)
+            np.testing.assert_allclose(P[i, k], u, rtol=1e-12, atol=1e-12)
+        x = env.integrate(x, P[:, k])
+    assert np.ptp(P[:, :, 0]) > 0.0  # not a constant plan: the thrust follows the states
+
+
+def test_guide_start_is_one_more_start_of_fresh_rows_only():
+    env, _, d = drone_rspd(guide_start=True, random_starts=1)
+    X = states(env, "drone", 2, 9)
+    expected = d.guide_plan(X)
+    seen = []
+    orig = rspd_mod.maximize_box
+
+    def spy(fg, U0, lo, hi, **kw):
+        seen.append(np.array(U0))
+        return orig(fg, U0, lo, hi, **kw)
+
+    d.reset(X)
+    rspd_mod.maximize_box = spy
+    try:
+        U = d.act(X)
+        d.act(env.step(X, U))
+    finally:
+        rspd_mod.maximize_box = orig
+    # first decision: random, shifted (random: no cache), guide; the guide plans are the last start
+    assert seen[0].shape == (3 * 2, 6 * 4)
+    np.testing.assert_array_equal(seen[0][4:].reshape(2, 6, 4), expected)
+    assert seen[1].shape == (2 * 2, 6 * 4)  # then the cached plans are continued: no guide start
+
+
+def test_guide_start_never_lowers_the_first_plans_value():
+    """The other starts are the same random plans (each row's stream is its own), and every row is
+    optimised independently, so the best of a superset of starts scores at least as high."""
+    env, _, plain = drone_rspd()
+    _, _, guided = drone_rspd(guide_start=True)
+    X = states(env, "drone", 4, 10)
+    plain.reset(X)
+    guided.reset(X)
+    plain.act(X)
+    guided.act(X)
+    assert np.all(guided.last_info["v_cand"] >= plain.last_info["v_cand"])
+    assert guided.last_info["starts"] == plain.last_info["starts"] + 1
+
+
+def test_guide_start_needs_an_env_with_a_guide_controller():
+    env, V = env_and_v("pendulum")
+    d = esrl.make("deriver", "rspd", guide_start=True)
+    with pytest.raises(ConfigError, match="guide_start.*env=pendulum"):
+        d.bind(env, V)
