@@ -293,6 +293,10 @@ class RSPDConfig:
     model: str = "euler"
     #: quasi-Newton iterations per decision (upper bound)
     iterations: int = 30
+    #: the bound at a decision where some row has no plan to continue (an episode's first decision,
+    #: mostly; beyond the thesis); null = ``iterations``. Why: the first plan is made from starts
+    #: far from the optimum, later plans from the previous plan shifted by one step
+    first_iterations: int | None = None
     #: number of random start plans per decision (the shifted cached plan is always a start too)
     random_starts: int = 1
     #: shorten the horizon while the value keeps rising (module docstring; beyond the thesis)
@@ -380,6 +384,9 @@ class RSPDConfig:
             raise ConfigError(f"seed = {self.seed} is invalid: must be an integer >= 0")
         if not (np.isfinite(self.path_weight) and 0.0 <= self.path_weight <= 1.0):
             raise ConfigError(f"path_weight = {self.path_weight} is invalid: must be a number in [0, 1]")
+        if self.first_iterations is not None and not (isinstance(self.first_iterations, int) and self.first_iterations >= 1):
+            raise ConfigError(f"first_iterations = {self.first_iterations} is invalid: must be an integer >= 1, "
+                              f"or null (= iterations)")
         if self.absorbing_steps is not None and not (np.isfinite(self.absorbing_steps) and self.absorbing_steps > 0):
             raise ConfigError(f"absorbing_steps = {self.absorbing_steps} is invalid: must be a finite number > 0 "
                               f"or null (rho / (1 - gamma))")
@@ -579,7 +586,9 @@ class RSPDDeriver(Deriver):
         # the shifted cached plan starts with the curvature scaling its optimisation ended with
         warm = np.full(N, np.nan)
         warm[i_shifted * K:(i_shifted + 1) * K] = np.where(has_cache, self._gamma, np.nan)
-        res = maximize_box(fg, flat0, lo, hi, max_iter=c.iterations, memory=c.memory,
+        fresh_decision = c.first_iterations is not None and not has_cache.all()
+        res = maximize_box(fg, flat0, lo, hi, max_iter=c.first_iterations if fresh_decision else c.iterations,
+                           memory=c.memory,
                            ftol=c.ftol, xtol=c.xtol, gtol=c.gtol, warm=warm if H * m > 16 else None)
         F = np.where(np.isnan(res.f), -np.inf, res.f).reshape(S, K)
         best = np.argmax(F, axis=0)

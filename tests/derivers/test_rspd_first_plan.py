@@ -1,5 +1,6 @@
-"""RSPD's guide start (guide_start = true, beyond the thesis): the env's guide controller in closed
-loop on the prediction model as one more start of a plan made without one to continue."""
+"""RSPD's first plans (beyond the thesis): the guide start (guide_start = true, the env's guide
+controller in closed loop on the prediction model as one more start of a plan made without one to
+continue) and the iteration bound of such decisions (first_iterations)."""
 import numpy as np
 import pytest
 
@@ -73,3 +74,31 @@ def test_guide_start_needs_an_env_with_a_guide_controller():
     d = esrl.make("deriver", "rspd", guide_start=True)
     with pytest.raises(ConfigError, match="guide_start.*env=pendulum"):
         d.bind(env, V)
+
+
+def test_first_iterations_bound_only_decisions_with_a_fresh_row():
+    env, _, d = drone_rspd(iterations=3, first_iterations=40)
+    X = states(env, "drone", 2, 12)
+    caps = []
+    orig = rspd_mod.maximize_box
+
+    def spy(fg, U0, lo, hi, **kw):
+        caps.append(kw["max_iter"])
+        return orig(fg, U0, lo, hi, **kw)
+
+    d.reset(X)
+    rspd_mod.maximize_box = spy
+    try:
+        U = d.act(X)
+        it_first = d.last_info["iterations"].max()
+        d.act(env.step(X, U))
+    finally:
+        rspd_mod.maximize_box = orig
+    assert caps == [40, 3]
+    assert it_first > 3  # the first plans did use the larger bound (random starts are far from optimal)
+
+
+@pytest.mark.parametrize("bad", [0, -5, 2.5])
+def test_first_iterations_must_be_a_positive_integer(bad):
+    with pytest.raises(ConfigError, match=f"{bad}"):  # 2.5: the schema (an integer field) rejects it first
+        esrl.make("deriver", "rspd", first_iterations=bad)
