@@ -356,6 +356,10 @@ class RSPDConfig:
     #: beyond the thesis): the env's guide controller (``env.guide_action``, the drone's) in
     #: closed loop on the prediction model. Needs an env with a guide controller
     guide_start: bool = False
+    #: with ``guide_start``: the guide controller's gains, one start per entry, each a dict of
+    #: overrides of the env's own (drone: ``Drone.GUIDE``; {} = the env's gains). The drone's own
+    #: gains descend slowly; faster ones are better starts of a kamikaze strike (session 16)
+    guide_gains: list[dict[str, float]] = field(default_factory=lambda: [{}])
     #: how plans are rolled out (a speed path; the same model): "auto" = compiled by numba when it
     #: is installed (esrl.derivers.compiled_rollout: one call for all rows and steps, the adjoint by
     #: reverse mode through the sparse stage Jacobians; equal to the numpy path up to rounding),
@@ -384,6 +388,8 @@ class RSPDConfig:
             raise ConfigError(f"seed = {self.seed} is invalid: must be an integer >= 0")
         if not (np.isfinite(self.path_weight) and 0.0 <= self.path_weight <= 1.0):
             raise ConfigError(f"path_weight = {self.path_weight} is invalid: must be a number in [0, 1]")
+        if not self.guide_gains:
+            raise ConfigError("guide_gains = [] is invalid: give at least one dict of gains ({} = the env's own)")
         if self.first_iterations is not None and not (isinstance(self.first_iterations, int) and self.first_iterations >= 1):
             raise ConfigError(f"first_iterations = {self.first_iterations} is invalid: must be an integer >= 1, "
                               f"or null (= iterations)")
@@ -424,6 +430,12 @@ class RSPDDeriver(Deriver):
             raise ConfigError(f"deriver=rspd: guide_start = true needs an env with a guide controller "
                               f"(guide_action), which env={env.plugin_name} has not; valid: env=drone, "
                               f"or guide_start = false")
+        known = getattr(env, "GUIDE", None)
+        for g in self.config.guide_gains if self.config.guide_start else ():
+            bad = sorted(set(g) - set(known or ()))
+            if known is not None and bad:
+                raise ConfigError(f"deriver=rspd: guide_gains has unknown gains {bad} for env={env.plugin_name}; "
+                                  f"valid: {sorted(known)}")
         dims = self.config.state_penalty_dims
         if dims is not None and any(d >= env.n_states for d in dims):  # (BoxPenalty, built at bind, checks too late)
             raise ConfigError(f"deriver=rspd: state_penalty_dims = {list(dims)} is invalid for env={env.plugin_name}: "
@@ -515,15 +527,17 @@ class RSPDDeriver(Deriver):
             short = np.concatenate([best[:, m:], best[:, -m:]], axis=1)  # shifted, padded with its last action
         return plan
 
-    def guide_plan(self, X: np.ndarray) -> np.ndarray:
+    def guide_plan(self, X: np.ndarray, gains: dict | None = None) -> np.ndarray:
         """The guide start (module docstring) of plans of length ``horizon`` from the states X
-        (K, n): the env's guide controller in closed loop on the prediction model, (K, H, m)."""
+        (K, n): the env's guide controller (with ``gains`` overriding its own) in closed loop on the
+        prediction model, (K, H, m)."""
         X = np.atleast_2d(np.asarray(X, dtype=np.float64))
         plan = np.empty((X.shape[0], self.config.horizon, self.env.n_actions))
         x = X.copy()
+        kw = {"gains": dict(gains)} if gains else {}
         with np.errstate(all="ignore"):  # a diverging prediction is just a bad start
             for k in range(plan.shape[1]):
-                plan[:, k] = np.clip(self.env.guide_action(x), self.lo, self.hi)
+                plan[:, k] = np.clip(self.env.guide_action(x, **kw), self.lo, self.hi)
                 x = self.ms.step(x, plan[:, k])
         # a non-finite action (from a diverged prediction) would poison the optimiser's row
         return np.where(np.isfinite(plan), plan, (self.lo + self.hi) / 2)
@@ -567,10 +581,11 @@ class RSPDDeriver(Deriver):
         starts.append(shifted)
         i_shifted = len(starts) - 1
         if c.guide_start and not has_cache.all():  # rows with a plan to continue: a duplicate of it
-            guided = shifted.copy()
             fresh = np.flatnonzero(~has_cache)
-            guided[fresh] = self.guide_plan(X[fresh])
-            starts.append(guided)
+            for gains in c.guide_gains:
+                guided = shifted.copy()
+                guided[fresh] = self.guide_plan(X[fresh], gains)
+                starts.append(guided)
         S = len(starts)
         P0 = np.concatenate(starts, axis=0)  # start-major: row s * K + i
         Xs = np.tile(X, (S, 1))

@@ -102,3 +102,39 @@ def test_first_iterations_bound_only_decisions_with_a_fresh_row():
 def test_first_iterations_must_be_a_positive_integer(bad):
     with pytest.raises(ConfigError, match=f"{bad}"):  # 2.5: the schema (an integer field) rejects it first
         esrl.make("deriver", "rspd", first_iterations=bad)
+
+
+FAST = {"kp_xy": 12.0, "kd_xy": 6.0, "kp_z": 12.0, "kd_z": 7.0, "a_xy_max": 10.0}
+
+
+def test_one_guide_start_per_gain_set():
+    env, _, d = drone_rspd(guide_start=True, random_starts=0, guide_gains=[{}, FAST])
+    X = states(env, "drone", 2, 13)
+    own, fast = d.guide_plan(X), d.guide_plan(X, FAST)
+    assert np.abs(own - fast).max() > 1e-3  # the gains matter
+    np.testing.assert_array_equal(own, d.guide_plan(X, {}))
+    seen = []
+    orig = rspd_mod.maximize_box
+
+    def spy(fg, U0, lo, hi, **kw):
+        seen.append(np.array(U0))
+        return orig(fg, U0, lo, hi, **kw)
+
+    d.reset(X)
+    rspd_mod.maximize_box = spy
+    try:
+        d.act(X)
+    finally:
+        rspd_mod.maximize_box = orig
+    starts = seen[0].reshape(3, 2, 6, 4)  # shifted (a random plan: no cache), then one per gain set
+    np.testing.assert_array_equal(starts[1], own)
+    np.testing.assert_array_equal(starts[2], fast)
+
+
+def test_guide_gains_are_checked_against_the_envs_gains():
+    env, V = env_and_v("drone")
+    d = esrl.make("deriver", "rspd", guide_start=True, guide_gains=[{"kp_xyz": 1.0}])
+    with pytest.raises(ConfigError, match=r"unknown gains \['kp_xyz'\].*valid: \[.*'kp_xy'"):
+        d.bind(env, V)
+    with pytest.raises(ConfigError, match=r"guide_gains = \[\] is invalid"):
+        esrl.make("deriver", "rspd", guide_start=True, guide_gains=[])
