@@ -9,8 +9,8 @@
 # scores higher in RSPD's own objective than the plan RSPD found: the failures were failures of
 # the first plan's search, not of the fitted V. The guide's own gains descend slowly (J about
 # twice the optimal prefix's); the faster sets start closer to the strike.
-# Models 0 and 1 (benchmarks/reevaluate.py): S 42 -> 72 %, 40 -> 72 %; median O 64.15 -> 83.56 %,
-# 61.46 -> 82.18 %.
+# Measured on all 15 models (session 16, docs/benchmarks.md): S 70.5 %, median O 82.10 %, mean O
+# 76.57 %; models 0-3 with table5_7_rollout on the same machine: S 39.5 %, median O 63.56 %.
 defaults:
   - table5_7_rollout
   - _self_
