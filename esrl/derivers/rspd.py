@@ -430,12 +430,13 @@ class RSPDDeriver(Deriver):
             raise ConfigError(f"deriver=rspd: guide_start = true needs an env with a guide controller "
                               f"(guide_action), which env={env.plugin_name} has not; valid: env=drone, "
                               f"or guide_start = false")
-        known = getattr(env, "GUIDE", None)
-        for g in self.config.guide_gains if self.config.guide_start else ():
-            bad = sorted(set(g) - set(known or ()))
-            if known is not None and bad:
-                raise ConfigError(f"deriver=rspd: guide_gains has unknown gains {bad} for env={env.plugin_name}; "
-                                  f"valid: {sorted(known)}")
+        known = getattr(env, "GUIDE", None)  # an env without a gains table takes any names
+        if self.config.guide_start and known is not None:
+            for g in self.config.guide_gains:
+                bad = sorted(set(g) - set(known))
+                if bad:
+                    raise ConfigError(f"deriver=rspd: guide_gains has unknown gains {bad} for env={env.plugin_name}; "
+                                      f"valid: {sorted(known)}")
         dims = self.config.state_penalty_dims
         if dims is not None and any(d >= env.n_states for d in dims):  # (BoxPenalty, built at bind, checks too late)
             raise ConfigError(f"deriver=rspd: state_penalty_dims = {list(dims)} is invalid for env={env.plugin_name}: "
@@ -575,13 +576,12 @@ class RSPDDeriver(Deriver):
                     shifted[i, len(rem):] = rem[-1]
         extra = self._random_plans()  # drawn every step, so each row's stream is its own
         shifted[~has_cache] = extra[~has_cache]
-        if c.first_plan == "rollout" and not has_cache.all():
-            fresh = np.flatnonzero(~has_cache)
+        fresh = np.flatnonzero(~has_cache)  # rows making a first plan
+        if c.first_plan == "rollout" and fresh.size:
             shifted[fresh] = self.rollout_plan(X[fresh])
         starts.append(shifted)
         i_shifted = len(starts) - 1
-        if c.guide_start and not has_cache.all():  # rows with a plan to continue: a duplicate of it
-            fresh = np.flatnonzero(~has_cache)
+        if c.guide_start and fresh.size:  # rows with a plan to continue: a duplicate of it
             for gains in c.guide_gains:
                 guided = shifted.copy()
                 guided[fresh] = self.guide_plan(X[fresh], gains)
@@ -601,9 +601,8 @@ class RSPDDeriver(Deriver):
         # the shifted cached plan starts with the curvature scaling its optimisation ended with
         warm = np.full(N, np.nan)
         warm[i_shifted * K:(i_shifted + 1) * K] = np.where(has_cache, self._gamma, np.nan)
-        fresh_decision = c.first_iterations is not None and not has_cache.all()
-        res = maximize_box(fg, flat0, lo, hi, max_iter=c.first_iterations if fresh_decision else c.iterations,
-                           memory=c.memory,
+        max_iter = c.first_iterations if c.first_iterations is not None and fresh.size else c.iterations
+        res = maximize_box(fg, flat0, lo, hi, max_iter=max_iter, memory=c.memory,
                            ftol=c.ftol, xtol=c.xtol, gtol=c.gtol, warm=warm if H * m > 16 else None)
         F = np.where(np.isnan(res.f), -np.inf, res.f).reshape(S, K)
         best = np.argmax(F, axis=0)

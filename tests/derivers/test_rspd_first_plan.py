@@ -1,6 +1,8 @@
 """RSPD's first plans (beyond the thesis): the guide start (guide_start = true, the env's guide
 controller in closed loop on the prediction model as one more start of a plan made without one to
 continue) and the iteration bound of such decisions (first_iterations)."""
+from contextlib import contextmanager
+
 import numpy as np
 import pytest
 
@@ -8,6 +10,23 @@ import esrl
 from esrl import ConfigError
 from esrl.derivers import rspd as rspd_mod
 from test_rspd import env_and_v, states
+
+
+@contextmanager
+def maximize_box_calls():
+    """The (start plans, options) of every call of RSPD's plan optimiser inside the block."""
+    calls = []
+    orig = rspd_mod.maximize_box
+
+    def spy(fg, U0, lo, hi, **kw):
+        calls.append((np.array(U0), kw))
+        return orig(fg, U0, lo, hi, **kw)
+
+    rspd_mod.maximize_box = spy
+    try:
+        yield calls
+    finally:
+        rspd_mod.maximize_box = orig
 
 
 def drone_rspd(**kw):
@@ -35,20 +54,11 @@ def test_guide_start_is_one_more_start_of_fresh_rows_only():
     env, _, d = drone_rspd(guide_start=True, random_starts=1)
     X = states(env, "drone", 2, 9)
     expected = d.guide_plan(X)
-    seen = []
-    orig = rspd_mod.maximize_box
-
-    def spy(fg, U0, lo, hi, **kw):
-        seen.append(np.array(U0))
-        return orig(fg, U0, lo, hi, **kw)
-
     d.reset(X)
-    rspd_mod.maximize_box = spy
-    try:
+    with maximize_box_calls() as calls:
         U = d.act(X)
         d.act(env.step(X, U))
-    finally:
-        rspd_mod.maximize_box = orig
+    seen = [U0 for U0, _ in calls]
     # first decision: random, shifted (random: no cache), guide; the guide plans are the last start
     assert seen[0].shape == (3 * 2, 6 * 4)
     np.testing.assert_array_equal(seen[0][4:].reshape(2, 6, 4), expected)
@@ -79,28 +89,20 @@ def test_guide_start_needs_an_env_with_a_guide_controller():
 def test_first_iterations_bound_only_decisions_with_a_fresh_row():
     env, _, d = drone_rspd(iterations=3, first_iterations=40)
     X = states(env, "drone", 2, 12)
-    caps = []
-    orig = rspd_mod.maximize_box
-
-    def spy(fg, U0, lo, hi, **kw):
-        caps.append(kw["max_iter"])
-        return orig(fg, U0, lo, hi, **kw)
-
     d.reset(X)
-    rspd_mod.maximize_box = spy
-    try:
+    with maximize_box_calls() as calls:
         U = d.act(X)
         it_first = d.last_info["iterations"].max()
         d.act(env.step(X, U))
-    finally:
-        rspd_mod.maximize_box = orig
-    assert caps == [40, 3]
+    assert [kw["max_iter"] for _, kw in calls] == [40, 3]
     assert it_first > 3  # the first plans did use the larger bound (random starts are far from optimal)
 
 
-@pytest.mark.parametrize("bad", [0, -5, 2.5])
-def test_first_iterations_must_be_a_positive_integer(bad):
-    with pytest.raises(ConfigError, match=f"{bad}"):  # 2.5: the schema (an integer field) rejects it first
+@pytest.mark.parametrize("bad, message", [(0, "first_iterations = 0 is invalid"),
+                                          (-5, "first_iterations = -5 is invalid"),
+                                          (2.5, "'2.5'.*Integer")])  # 2.5: the schema (an integer field) rejects it first
+def test_first_iterations_must_be_a_positive_integer(bad, message):
+    with pytest.raises(ConfigError, match=message):
         esrl.make("deriver", "rspd", first_iterations=bad)
 
 
@@ -113,20 +115,10 @@ def test_one_guide_start_per_gain_set():
     own, fast = d.guide_plan(X), d.guide_plan(X, FAST)
     assert np.abs(own - fast).max() > 1e-3  # the gains matter
     np.testing.assert_array_equal(own, d.guide_plan(X, {}))
-    seen = []
-    orig = rspd_mod.maximize_box
-
-    def spy(fg, U0, lo, hi, **kw):
-        seen.append(np.array(U0))
-        return orig(fg, U0, lo, hi, **kw)
-
     d.reset(X)
-    rspd_mod.maximize_box = spy
-    try:
+    with maximize_box_calls() as calls:
         d.act(X)
-    finally:
-        rspd_mod.maximize_box = orig
-    starts = seen[0].reshape(3, 2, 6, 4)  # shifted (a random plan: no cache), then one per gain set
+    starts = calls[0][0].reshape(3, 2, 6, 4)  # shifted (a random plan: no cache), then one per gain set
     np.testing.assert_array_equal(starts[1], own)
     np.testing.assert_array_equal(starts[2], fast)
 
