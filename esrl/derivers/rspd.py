@@ -83,6 +83,13 @@ its own first plans succeed from 21, and at every failing state the optimal pref
 in RSPD's own objective than the plan RSPD found (benchmarks/rspd_oracle_start.py;
 docs/benchmarks.md, session 16): the drone's failures are failures of the plan search.
 
+Guide search (``guide_search`` = G > 0, beyond the thesis): the guide's gains are searched as
+well. G quasi-random gain sets (each gain of the env's table scaled by a log-uniform factor) are
+rolled out beside the ``guide_gains`` entries, and each fresh row keeps the ``guide_keep`` plans of
+highest J among them as its starts: a search over a family of stabilising closed loops, judged by
+V, before the local optimiser. Rollouts and J cost forward passes only (drone, 50 states, 256
+sets, H = 96: ~13 s), the optimiser runs on the kept starts only.
+
 Determinism: the random plans of a trajectory come from ``numpy.random.default_rng([seed, key])``
 where ``key`` is a 64-bit hash of the trajectory's initial state (the state given to ``reset``),
 so an episode gets the same random plans whatever batch it is simulated in.
@@ -101,6 +108,7 @@ import hashlib
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.stats import qmc
 
 from esrl.derivers import compiled_rollout
 from esrl.derivers.base import Deriver
@@ -360,6 +368,16 @@ class RSPDConfig:
     #: overrides of the env's own (drone: ``Drone.GUIDE``; {} = the env's gains). The drone's own
     #: gains descend slowly; faster ones are better starts of a kamikaze strike (session 16)
     guide_gains: list[dict[str, float]] = field(default_factory=lambda: [{}])
+    #: with ``guide_start``: a search over the guide's gains (module docstring, "Guide search";
+    #: beyond the thesis): this many quasi-random gain sets (scrambled Halton, from ``seed``), each
+    #: gain its env value times a log-uniform factor in ``guide_search_range``, are rolled out
+    #: beside the ``guide_gains`` entries, and each fresh row keeps the ``guide_keep`` of these
+    #: plans with the highest J as its starts. 0 = no search: every ``guide_gains`` entry is a start
+    guide_search: int = 0
+    #: the factor range [low, high] of the gains of the guide search (0 < low <= high)
+    guide_search_range: list[float] = field(default_factory=lambda: [0.3, 8.0])
+    #: with ``guide_search`` > 0: the number of guide starts each fresh row keeps (the best by J)
+    guide_keep: int = 3
     #: how plans are rolled out (a speed path; the same model): "auto" = compiled by numba when it
     #: is installed (esrl.derivers.compiled_rollout: one call for all rows and steps, the adjoint by
     #: reverse mode through the sparse stage Jacobians; equal to the numpy path up to rounding),
@@ -390,6 +408,18 @@ class RSPDConfig:
             raise ConfigError(f"path_weight = {self.path_weight} is invalid: must be a number in [0, 1]")
         if not self.guide_gains:
             raise ConfigError("guide_gains = [] is invalid: give at least one dict of gains ({} = the env's own)")
+        for name in ("guide_search", "guide_keep"):
+            v = getattr(self, name)
+            low = 0 if name == "guide_search" else 1
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+                raise ConfigError(f"{name} = {v} is invalid: must be an integer >= {low}")
+        r = list(self.guide_search_range)
+        if not (len(r) == 2 and all(isinstance(v, (int, float)) and np.isfinite(v) for v in r) and 0 < r[0] <= r[1]):
+            raise ConfigError(f"guide_search_range = {r} is invalid: must be [low, high] with 0 < low <= high")
+        self.guide_search_range = [float(v) for v in r]
+        if self.guide_search and not self.guide_start:
+            raise ConfigError(f"guide_search = {self.guide_search} needs guide_start = true (it searches the guide "
+                              f"start's gains); set guide_start = true or guide_search = 0")
         if self.first_iterations is not None and not (isinstance(self.first_iterations, int) and self.first_iterations >= 1):
             raise ConfigError(f"first_iterations = {self.first_iterations} is invalid: must be an integer >= 1, "
                               f"or null (= iterations)")
@@ -406,6 +436,17 @@ class RSPDConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ConfigError(f"{name} = {v} is invalid: must be a finite number >= 0")
+
+
+def searched_gains(table: dict, n: int, factor_range: list[float], seed: int) -> list[dict[str, float]]:
+    """``n`` quasi-random gain sets of the guide search: every gain of ``table`` times a factor
+    exp(U(log low, log high)), the U from a scrambled Halton sequence (scipy.stats.qmc) seeded by
+    ``seed``, so the same config gives the same sets."""
+    names = sorted(table)
+    z = qmc.Halton(len(names), scramble=True, seed=seed).random(n)
+    lo, hi = np.log(factor_range[0]), np.log(factor_range[1])
+    f = np.exp(lo + z * (hi - lo))
+    return [{k: float(table[k] * f[i, j]) for j, k in enumerate(names)} for i in range(n)]
 
 
 def episode_key(x0_row: np.ndarray) -> int:
@@ -437,6 +478,10 @@ class RSPDDeriver(Deriver):
                 if bad:
                     raise ConfigError(f"deriver=rspd: guide_gains has unknown gains {bad} for env={env.plugin_name}; "
                                       f"valid: {sorted(known)}")
+        if self.config.guide_search and known is None:
+            raise ConfigError(f"deriver=rspd: guide_search = {self.config.guide_search} needs an env with a table of "
+                              f"guide gains (GUIDE), which env={env.plugin_name} has not; valid: env=drone, "
+                              f"or guide_search = 0")
         dims = self.config.state_penalty_dims
         if dims is not None and any(d >= env.n_states for d in dims):  # (BoxPenalty, built at bind, checks too late)
             raise ConfigError(f"deriver=rspd: state_penalty_dims = {list(dims)} is invalid for env={env.plugin_name}: "
@@ -462,6 +507,9 @@ class RSPDDeriver(Deriver):
             self.frozen = env.frozen
         self.penalty = (BoxPenalty(env.state_low, env.state_high, c.state_penalty_dims, c.state_penalty)
                         if c.state_penalty > 0 else None)
+        self.guide_candidates = list(c.guide_gains)
+        if c.guide_start and c.guide_search:
+            self.guide_candidates += searched_gains(env.GUIDE, c.guide_search, c.guide_search_range, c.seed)
         self._K = None
 
     # --- per-trajectory state ----------------------------------------------------------------------
@@ -543,6 +591,22 @@ class RSPDDeriver(Deriver):
         # a non-finite action (from a diverged prediction) would poison the optimiser's row
         return np.where(np.isfinite(plan), plan, (self.lo + self.hi) / 2)
 
+    def guide_starts(self, X: np.ndarray, L: np.ndarray) -> list[np.ndarray]:
+        """The guide starts (K, H, m) of the states X (K, n) with plan lengths L (K,): one per
+        ``guide_gains`` entry, or with ``guide_search`` the ``guide_keep`` plans of highest J of
+        each row among all candidate gain sets (best first)."""
+        c = self.config
+        if not c.guide_search:
+            return [self.guide_plan(X, g) for g in c.guide_gains]
+        plans = np.stack([self.guide_plan(X, g) for g in self.guide_candidates])  # (G, K, H, m)
+        with np.errstate(all="ignore"):  # a diverging prediction is just a bad plan
+            J = np.stack([plan_value(self.ms, self.model, c.gamma, X, P, L, c.path_weight, self.penalty, self.frozen)
+                          for P in plans])
+        J = np.where(np.isnan(J), -np.inf, J)
+        order = np.argsort(-J, axis=0, kind="stable")  # ties: the earlier candidate (guide_gains first)
+        ar = np.arange(X.shape[0])
+        return [plans[order[j], ar] for j in range(min(c.guide_keep, len(plans)))]
+
     def act(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64)
         single = x.ndim == 1
@@ -582,9 +646,9 @@ class RSPDDeriver(Deriver):
         starts.append(shifted)
         i_shifted = len(starts) - 1
         if c.guide_start and fresh.size:  # rows with a plan to continue: a duplicate of it
-            for gains in c.guide_gains:
+            for plan in self.guide_starts(X[fresh], h[fresh]):
                 guided = shifted.copy()
-                guided[fresh] = self.guide_plan(X[fresh], gains)
+                guided[fresh] = plan
                 starts.append(guided)
         S = len(starts)
         P0 = np.concatenate(starts, axis=0)  # start-major: row s * K + i

@@ -130,3 +130,56 @@ def test_guide_gains_are_checked_against_the_envs_gains():
         d.bind(env, V)
     with pytest.raises(ConfigError, match=r"guide_gains = \[\] is invalid"):
         esrl.make("deriver", "rspd", guide_start=True, guide_gains=[])
+
+
+def test_searched_gains_scale_every_gain_within_the_range_and_follow_the_seed():
+    table = {"a": 2.0, "b": 0.5, "c": 10.0}
+    sets = rspd_mod.searched_gains(table, 64, [0.25, 4.0], seed=3)
+    assert len(sets) == 64 and all(sorted(g) == ["a", "b", "c"] for g in sets)
+    f = np.array([[g[k] / table[k] for k in "abc"] for g in sets])
+    assert f.min() >= 0.25 and f.max() <= 4.0
+    # log-uniform: about half of the factors below the geometric midpoint 1, in every gain
+    assert np.all(np.abs((f < 1.0).mean(axis=0) - 0.5) < 0.15)
+    assert rspd_mod.searched_gains(table, 64, [0.25, 4.0], seed=3) == sets
+    assert rspd_mod.searched_gains(table, 64, [0.25, 4.0], seed=4) != sets
+
+
+def test_guide_search_keeps_each_rows_best_guide_plans_by_J():
+    env, _, d = drone_rspd(guide_start=True, random_starts=0, guide_gains=[{}, FAST], guide_search=12, guide_keep=3)
+    assert len(d.guide_candidates) == 2 + 12 and d.guide_candidates[:2] == [{}, FAST]
+    X = states(env, "drone", 4, 14)
+    # independently: every candidate's closed loop and its J by the gradient path of the objective
+    plans = [d.guide_plan(X, g) for g in d.guide_candidates]
+    J = np.stack([d.objective(X, P)[0] for P in plans])  # (candidates, rows)
+    d.reset(X)
+    with maximize_box_calls() as calls:
+        d.act(X)
+    starts = calls[0][0].reshape(1 + 3, 4, 6, 4)[1:]  # after the shifted (random) start: the kept guide plans
+    for i in range(4):
+        best = np.argsort(-J[:, i], kind="stable")[:3]
+        for j in range(3):
+            np.testing.assert_array_equal(starts[j, i], plans[best[j]][i])
+        assert J[best[0], i] >= J[:2, i].max()  # the search never starts worse than the fixed gain sets
+    assert len({tuple(np.argsort(-J[:, i])[:3]) for i in range(4)}) > 1  # rows keep different gain sets
+
+
+def test_guide_search_is_deterministic():
+    env, _, a = drone_rspd(guide_start=True, guide_search=8, guide_keep=2)
+    _, _, b = drone_rspd(guide_start=True, guide_search=8, guide_keep=2)
+    X = states(env, "drone", 3, 15)
+    a.reset(X)
+    b.reset(X)
+    np.testing.assert_array_equal(a.act(X), b.act(X))
+
+
+@pytest.mark.parametrize("kw, message", [
+    (dict(guide_search=8), "guide_search = 8 needs guide_start = true"),
+    (dict(guide_start=True, guide_search=-1), "guide_search = -1 is invalid"),
+    (dict(guide_start=True, guide_search=8, guide_keep=0), "guide_keep = 0 is invalid"),
+    (dict(guide_start=True, guide_search_range=[2.0, 1.0]), r"guide_search_range = \[2.0, 1.0\] is invalid"),
+    (dict(guide_start=True, guide_search_range=[0.0, 1.0]), r"guide_search_range = \[0.0, 1.0\] is invalid"),
+    (dict(guide_start=True, guide_search_range=[1.0]), r"guide_search_range = \[1.0\] is invalid"),
+])
+def test_guide_search_config_errors(kw, message):
+    with pytest.raises(ConfigError, match=message):
+        esrl.make("deriver", "rspd", **kw)
