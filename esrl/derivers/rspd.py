@@ -378,6 +378,12 @@ class RSPDConfig:
     guide_search_range: list[float] = field(default_factory=lambda: [0.3, 8.0])
     #: with ``guide_search`` > 0: the number of guide starts each fresh row keeps (the best by J)
     guide_keep: int = 3
+    #: with ``guide_search`` > 0: rounds of a per-row refinement of the gains after the search (an
+    #: evolution strategy in the log-factors: each round, ``guide_refine_samples`` gain sets per row
+    #: around the row's best so far, with a step half the previous round's); 0 = none
+    guide_refine: int = 0
+    #: with ``guide_refine``: gain sets per row and round
+    guide_refine_samples: int = 32
     #: how plans are rolled out (a speed path; the same model): "auto" = compiled by numba when it
     #: is installed (esrl.derivers.compiled_rollout: one call for all rows and steps, the adjoint by
     #: reverse mode through the sparse stage Jacobians; equal to the numpy path up to rounding),
@@ -408,15 +414,18 @@ class RSPDConfig:
             raise ConfigError(f"path_weight = {self.path_weight} is invalid: must be a number in [0, 1]")
         if not self.guide_gains:
             raise ConfigError("guide_gains = [] is invalid: give at least one dict of gains ({} = the env's own)")
-        for name in ("guide_search", "guide_keep"):
+        for name in ("guide_search", "guide_keep", "guide_refine", "guide_refine_samples"):
             v = getattr(self, name)
-            low = 0 if name == "guide_search" else 1
+            low = 0 if name in ("guide_search", "guide_refine") else 1
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
                 raise ConfigError(f"{name} = {v} is invalid: must be an integer >= {low}")
         r = list(self.guide_search_range)
         if not (len(r) == 2 and all(isinstance(v, (int, float)) and np.isfinite(v) for v in r) and 0 < r[0] <= r[1]):
             raise ConfigError(f"guide_search_range = {r} is invalid: must be [low, high] with 0 < low <= high")
         self.guide_search_range = [float(v) for v in r]
+        if self.guide_refine and not self.guide_search:
+            raise ConfigError(f"guide_refine = {self.guide_refine} needs guide_search > 0 (it refines the search's "
+                              f"best gains); set guide_search or guide_refine = 0")
         if self.guide_search and not self.guide_start:
             raise ConfigError(f"guide_search = {self.guide_search} needs guide_start = true (it searches the guide "
                               f"start's gains); set guide_start = true or guide_search = 0")
@@ -510,6 +519,12 @@ class RSPDDeriver(Deriver):
         self.guide_candidates = list(c.guide_gains)
         if c.guide_start and c.guide_search:
             self.guide_candidates += searched_gains(env.GUIDE, c.guide_search, c.guide_search_range, c.seed)
+            self._gain_names = sorted(env.GUIDE)
+            table = np.array([env.GUIDE[k] for k in self._gain_names], dtype=np.float64)
+            self._gain_table = table
+            # the candidates' log-factors over the env's gains (the start points of the refinement)
+            self._log_factors = np.log(np.array([[g.get(k, table[j]) for j, k in enumerate(self._gain_names)]
+                                                 for g in self.guide_candidates]) / table)
         self._K = None
 
     # --- per-trajectory state ----------------------------------------------------------------------
@@ -598,14 +613,43 @@ class RSPDDeriver(Deriver):
         c = self.config
         if not c.guide_search:
             return [self.guide_plan(X, g) for g in c.guide_gains]
+        K = X.shape[0]
         plans = np.stack([self.guide_plan(X, g) for g in self.guide_candidates])  # (G, K, H, m)
+        J = np.stack([self._plan_values(X, P, L) for P in plans])
+        keep = min(c.guide_keep, len(plans))
+        order = np.argsort(-J, axis=0, kind="stable")[:keep]  # ties: the earlier candidate (guide_gains first)
+        ar = np.arange(K)
+        best_J, best_P = J[order, ar], plans[order, ar]  # (keep, K), (keep, K, H, m), best first
+        z_best = self._log_factors[order[0]]  # (K, d): each row's best log-factors
+        if c.guide_refine:
+            lo, hi = np.log(c.guide_search_range[0]), np.log(c.guide_search_range[1])
+            S, d = c.guide_refine_samples, len(self._gain_names)
+            # each row's own stream (from its state, like the random plans): batch-independent
+            noise = np.stack([np.random.default_rng([c.seed, episode_key(x), 1]).standard_normal((c.guide_refine, S, d))
+                              for x in X], axis=2)  # (rounds, S, K, d)
+            sigma = (hi - lo) / 4
+            XS, LS = np.tile(X, (S, 1)), np.tile(L, S)
+            for r in range(c.guide_refine):
+                z = np.clip(z_best[None] + sigma * noise[r], lo, hi)  # (S, K, d)
+                gains = {k: (self._gain_table[j] * np.exp(z[:, :, j])).reshape(S * K)
+                         for j, k in enumerate(self._gain_names)}
+                P = self.guide_plan(XS, gains).reshape(S, K, *plans.shape[2:])
+                Jn = self._plan_values(XS, P.reshape(S * K, *plans.shape[2:]), LS).reshape(S, K)
+                allJ = np.concatenate([best_J, Jn])
+                top = np.argsort(-allJ, axis=0, kind="stable")[:keep]
+                allP = np.concatenate([best_P, P])
+                new_best = top[0] >= keep  # the row's best is a new sample: move there
+                z_best = np.where(new_best[:, None], z[np.maximum(top[0] - keep, 0), ar], z_best)
+                best_J, best_P = allJ[top, ar], allP[top, ar]
+                sigma /= 2
+        return list(best_P)
+
+    def _plan_values(self, X: np.ndarray, P: np.ndarray, L: np.ndarray) -> np.ndarray:
+        """J (K,) of the plans P (K, H, m) from X, -inf for a diverging prediction."""
+        c = self.config
         with np.errstate(all="ignore"):  # a diverging prediction is just a bad plan
-            J = np.stack([plan_value(self.ms, self.model, c.gamma, X, P, L, c.path_weight, self.penalty, self.frozen)
-                          for P in plans])
-        J = np.where(np.isnan(J), -np.inf, J)
-        order = np.argsort(-J, axis=0, kind="stable")  # ties: the earlier candidate (guide_gains first)
-        ar = np.arange(X.shape[0])
-        return [plans[order[j], ar] for j in range(min(c.guide_keep, len(plans)))]
+            J = plan_value(self.ms, self.model, c.gamma, X, P, L, c.path_weight, self.penalty, self.frozen)
+        return np.where(np.isnan(J), -np.inf, J)
 
     def act(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64)

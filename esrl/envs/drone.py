@@ -375,15 +375,19 @@ class Drone(Env):
         G = self.GUIDE if gains is None else {**self.GUIDE, **gains}
         c = self.config
         x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        # a gain is a number (all rows) or an array (B,) of one gain per row: (B, 1) columns for
+        # the (B, k) products, (B,) vectors for the per-row ones
+        col = {k: (np.asarray(v, dtype=np.float64).reshape(-1, 1) if np.ndim(v) else v) for k, v in G.items()}
+        vec = {k: (v[:, 0] if np.ndim(v) else v) for k, v in col.items()}
         goal = np.asarray(self.goal, dtype=np.float64)
         ph, th, ps = x[:, 3], x[:, 4], x[:, 5]
         vel = self.dynamics_t(x.T, np.zeros((4, len(x))))[:3].T  # inertial velocity (z up)
         e = goal[:3] - x[:, :3]
         a = np.empty((len(x), 3))
-        a[:, :2] = G["kp_xy"] * e[:, :2] - G["kd_xy"] * vel[:, :2]
+        a[:, :2] = col["kp_xy"] * e[:, :2] - col["kd_xy"] * vel[:, :2]
         nrm = np.linalg.norm(a[:, :2], axis=1, keepdims=True)
-        a[:, :2] *= np.minimum(1.0, G["a_xy_max"] / np.maximum(nrm, 1e-12))
-        a[:, 2] = G["kp_z"] * e[:, 2] - G["kd_z"] * vel[:, 2] + c.g
+        a[:, :2] *= np.minimum(1.0, col["a_xy_max"] / np.maximum(nrm, 1e-12))
+        a[:, 2] = vec["kp_z"] * e[:, 2] - vec["kd_z"] * vel[:, 2] + c.g
         a[:, 2] = np.maximum(a[:, 2], 0.2 * c.g)  # keep the thrust vector pointing up
         # thrust direction in the yaw frame: f1 = -T c(ph) s(th), f2 = T s(ph), f3 = T c(ph) c(th)
         cps, sps = np.cos(ps), np.sin(ps)
@@ -397,15 +401,15 @@ class Drone(Env):
         up = np.stack([-(cph * sth * cps + sph * sps), -(cph * sth * sps - sph * cps), cph * cth], axis=1)
         T = c.m * np.einsum("bi,bi->b", a, up)
         # attitude: Euler-rate demands, mapped to body rates by W^-1
-        er = np.clip(G["k_att"] * (np.stack([ph_d, th_d, -ps], axis=1) - x[:, 3:6]),
-                     -G["eul_rate_max"], G["eul_rate_max"])
+        er = np.clip(col["k_att"] * (np.stack([ph_d, th_d, -ps], axis=1) - x[:, 3:6]),
+                     -col["eul_rate_max"], col["eul_rate_max"])
         pqr_d = np.stack([er[:, 0] - sth * er[:, 2], cph * er[:, 1] + sph * cth * er[:, 2],
                           -sph * er[:, 1] + cph * cth * er[:, 2]], axis=1)
-        pqr_d = np.clip(pqr_d, -G["pqr_max"], G["pqr_max"])
+        pqr_d = np.clip(pqr_d, -col["pqr_max"], col["pqr_max"])
         p_, q_, r_ = x[:, 9], x[:, 10], x[:, 11]
         gyro = np.stack([self._kp * q_ * r_, self._kq * p_ * r_, self._kr * p_ * q_], axis=1)
         inertia = np.array([c.Ixx, c.Iyy, c.Izz])
-        mom = inertia * (G["k_rate"] * (pqr_d - x[:, 9:12]) - gyro)
+        mom = inertia * (col["k_rate"] * (pqr_d - x[:, 9:12]) - gyro)
         u = np.concatenate([T[:, None], mom], axis=1)
         return np.clip(u, self.action_low, self.action_high)
 

@@ -183,3 +183,25 @@ def test_guide_search_is_deterministic():
 def test_guide_search_config_errors(kw, message):
     with pytest.raises(ConfigError, match=message):
         esrl.make("deriver", "rspd", **kw)
+
+
+def test_guide_refine_only_raises_each_rows_best_and_is_batch_independent():
+    env, _, plain = drone_rspd(guide_start=True, guide_search=8, guide_keep=2)
+    _, _, refined = drone_rspd(guide_start=True, guide_search=8, guide_keep=2, guide_refine=2, guide_refine_samples=6)
+    X = states(env, "drone", 4, 16)
+    L = np.full(4, 6)
+    a, b = plain.guide_starts(X, L), refined.guide_starts(X, L)
+    Ja = np.stack([plain.objective(X, P)[0] for P in a])
+    Jb = np.stack([refined.objective(X, P)[0] for P in b])
+    assert np.all(Jb[0] >= Ja[0]) and np.all(Jb[1] >= Ja[1])  # the kept plans are the best of a superset
+    assert np.any(Jb[0] > Ja[0])  # and the refinement finds better gains somewhere
+    assert np.all(Jb[0] >= Jb[1])  # best first
+    for i in range(4):  # a row's starts do not depend on the other rows of the batch
+        one = refined.guide_starts(X[i:i + 1], L[:1])
+        for j in range(2):
+            np.testing.assert_array_equal(one[j][0], b[j][i])
+
+
+def test_guide_refine_needs_the_search():
+    with pytest.raises(ConfigError, match="guide_refine = 2 needs guide_search > 0"):
+        esrl.make("deriver", "rspd", guide_start=True, guide_refine=2)

@@ -71,6 +71,18 @@ def test_drone_guide_controller_keeps_it_flying_to_the_goal():
     assert np.abs(x[:, 3:]).max() < 0.2  # level and nearly at rest
 
 
+def test_drone_guide_gains_per_row_equal_one_call_per_row():
+    env = drone()
+    rng = np.random.default_rng(5)
+    X = rng.uniform(env.state_low, env.state_high, (6, 12))
+    X[:, 2] = rng.uniform(0.3, 2.0, 6)
+    G = {k: v * rng.uniform(0.3, 4.0, 6) for k, v in env.GUIDE.items()}  # every gain differs per row
+    U = env.guide_action(X, gains=G)
+    for i in range(6):
+        np.testing.assert_array_equal(U[i], env.guide_action(X[i:i + 1], gains={k: float(v[i]) for k, v in G.items()})[0])
+    assert np.abs(U - env.guide_action(X)).max() > 1e-3  # the gains are used
+
+
 def test_policy_start_first_for_guided_env_only():
     env = drone()
     p = Problem(env, 20)
