@@ -522,9 +522,9 @@ class RSPDDeriver(Deriver):
             self._gain_names = sorted(env.GUIDE)
             table = np.array([env.GUIDE[k] for k in self._gain_names], dtype=np.float64)
             self._gain_table = table
-            # the candidates' log-factors over the env's gains (the start points of the refinement)
-            self._log_factors = np.log(np.array([[g.get(k, table[j]) for j, k in enumerate(self._gain_names)]
-                                                 for g in self.guide_candidates]) / table)
+            # every candidate's full gain set, (G, d): the guide_gains entries first
+            self._gain_values = np.array([[g.get(k, table[j]) for j, k in enumerate(self._gain_names)]
+                                          for g in self.guide_candidates], dtype=np.float64)
         self._K = None
 
     # --- per-trajectory state ----------------------------------------------------------------------
@@ -609,18 +609,13 @@ class RSPDDeriver(Deriver):
     def guide_starts(self, X: np.ndarray, L: np.ndarray) -> list[np.ndarray]:
         """The guide starts (K, H, m) of the states X (K, n) with plan lengths L (K,): one per
         ``guide_gains`` entry, or with ``guide_search`` the ``guide_keep`` plans of highest J of
-        each row among all candidate gain sets (best first)."""
+        each row among all candidate gain sets (best first), then refined (``guide_refine``)."""
         c = self.config
         if not c.guide_search:
             return [self.guide_plan(X, g) for g in c.guide_gains]
         K = X.shape[0]
-        plans = np.stack([self.guide_plan(X, g) for g in self.guide_candidates])  # (G, K, H, m)
-        J = np.stack([self._plan_values(X, P, L) for P in plans])
-        keep = min(c.guide_keep, len(plans))
-        order = np.argsort(-J, axis=0, kind="stable")[:keep]  # ties: the earlier candidate (guide_gains first)
-        ar = np.arange(K)
-        best_J, best_P = J[order, ar], plans[order, ar]  # (keep, K), (keep, K, H, m), best first
-        z_best = self._log_factors[order[0]]  # (K, d): each row's best log-factors
+        best = self._best_guides(X, L, np.broadcast_to(self._gain_values[:, None], (len(self._gain_values), K,
+                                                                                    len(self._gain_names))), None)
         if c.guide_refine:
             lo, hi = np.log(c.guide_search_range[0]), np.log(c.guide_search_range[1])
             S, d = c.guide_refine_samples, len(self._gain_names)
@@ -628,21 +623,34 @@ class RSPDDeriver(Deriver):
             noise = np.stack([np.random.default_rng([c.seed, episode_key(x), 1]).standard_normal((c.guide_refine, S, d))
                               for x in X], axis=2)  # (rounds, S, K, d)
             sigma = (hi - lo) / 4
-            XS, LS = np.tile(X, (S, 1)), np.tile(L, S)
             for r in range(c.guide_refine):
+                z_best = np.log(best[2][0] / self._gain_table)  # (K, d): each row's best log-factors
                 z = np.clip(z_best[None] + sigma * noise[r], lo, hi)  # (S, K, d)
-                gains = {k: (self._gain_table[j] * np.exp(z[:, :, j])).reshape(S * K)
-                         for j, k in enumerate(self._gain_names)}
-                P = self.guide_plan(XS, gains).reshape(S, K, *plans.shape[2:])
-                Jn = self._plan_values(XS, P.reshape(S * K, *plans.shape[2:]), LS).reshape(S, K)
-                allJ = np.concatenate([best_J, Jn])
-                top = np.argsort(-allJ, axis=0, kind="stable")[:keep]
-                allP = np.concatenate([best_P, P])
-                new_best = top[0] >= keep  # the row's best is a new sample: move there
-                z_best = np.where(new_best[:, None], z[np.maximum(top[0] - keep, 0), ar], z_best)
-                best_J, best_P = allJ[top, ar], allP[top, ar]
+                best = self._best_guides(X, L, self._gain_table * np.exp(z), best)
                 sigma /= 2
-        return list(best_P)
+        return list(best[1])
+
+    def _best_guides(self, X: np.ndarray, L: np.ndarray, values: np.ndarray, best):
+        """Each row's ``guide_keep`` best guide plans among ``best`` (J (keep, K), plans (keep, K, H,
+        m), gains (keep, K, d), best first; None = none yet) and the guide plans with the gains
+        ``values`` (C, K, d) (row i of candidate j: gains values[j, i]), rolled out in chunks of
+        about 4096 plans; ties go to the earlier plan."""
+        K, keep = X.shape[0], self.config.guide_keep
+        ar = np.arange(K)
+        step = max(1, 4096 // K)
+        for j0 in range(0, len(values), step):
+            v = values[j0:j0 + step]
+            C = len(v)
+            gains = {k: v[:, :, j].reshape(C * K) for j, k in enumerate(self._gain_names)}
+            XC = np.tile(X, (C, 1))
+            P = self.guide_plan(XC, gains)
+            J = self._plan_values(XC, P, np.tile(L, C)).reshape(C, K)
+            P = P.reshape(C, K, *P.shape[1:])
+            if best is not None:
+                J, P, v = np.concatenate([best[0], J]), np.concatenate([best[1], P]), np.concatenate([best[2], v])
+            top = np.argsort(-J, axis=0, kind="stable")[:keep]
+            best = (J[top, ar], P[top, ar], v[top, ar])
+        return best
 
     def _plan_values(self, X: np.ndarray, P: np.ndarray, L: np.ndarray) -> np.ndarray:
         """J (K,) of the plans P (K, H, m) from X, -inf for a diverging prediction."""
