@@ -87,8 +87,14 @@ Guide search (``guide_search`` = G > 0, beyond the thesis): the guide's gains ar
 well. G quasi-random gain sets (each gain of the env's table scaled by a log-uniform factor) are
 rolled out beside the ``guide_gains`` entries, and each fresh row keeps the ``guide_keep`` plans of
 highest J among them as its starts: a search over a family of stabilising closed loops, judged by
-V, before the local optimiser. Rollouts and J cost forward passes only (drone, 50 states, 256
-sets, H = 96: ~13 s), the optimiser runs on the kept starts only.
+V, before the local optimiser. With ``guide_refine`` = R each row then refines its gains in R rounds
+of ``guide_refine_samples`` gain sets drawn around its best so far (Gaussian in the log-factors,
+from the row's own stream; the step halves every round), a (1, lambda) evolution strategy with
+an elitist archive of the kept plans. Rollouts and J cost forward passes only, batched over rows
+and gain sets (drone, 50 states, H = 96: 1024 sets and 4 rounds of 64 in ~15 s); the optimiser
+runs on the kept starts only. Why: with the three fixed gain sets of experiment=table5_7_guided
+the best start scores about twice the optimal prefix's J; after the search and refinement the
+median is within 3 % of it (model 0 of Table 5.7; docs/benchmarks.md, session 17).
 
 Determinism: the random plans of a trajectory come from ``numpy.random.default_rng([seed, key])``
 where ``key`` is a 64-bit hash of the trajectory's initial state (the state given to ``reset``),

@@ -205,3 +205,30 @@ def test_guide_refine_only_raises_each_rows_best_and_is_batch_independent():
 def test_guide_refine_needs_the_search():
     with pytest.raises(ConfigError, match="guide_refine = 2 needs guide_search > 0"):
         esrl.make("deriver", "rspd", guide_start=True, guide_refine=2)
+
+
+def test_search_drone_preset_composes_into_a_valid_run():
+    """experiment=table5_7_search: table5_7_guided with the guide search and its refinement."""
+    from hydra import compose, initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+    from omegaconf import OmegaConf
+
+    from esrl.pipeline import prepare
+    from esrl.schema import register_schema
+
+    register_schema()
+    esrl.registry.load_all_plugins()
+    GlobalHydra.instance().clear()
+    with initialize_config_module(config_module="esrl.conf", version_base="1.3"):
+        c = compose("config", overrides=["experiment=table5_7_search"])
+    GlobalHydra.instance().clear()
+    OmegaConf.resolve(c)
+    d = prepare(c).deriver
+    cfg = d.config
+    assert cfg.guide_start and len(cfg.guide_gains) == 3  # table5_7_guided's fixed sets are kept
+    assert (cfg.guide_search, cfg.guide_keep, cfg.guide_refine, cfg.guide_refine_samples) == (1024, 3, 4, 64)
+    assert cfg.guide_search_range == [0.3, 8.0] and cfg.first_plan == "rollout" and cfg.absorbing
+    env, V = env_and_v("drone")
+    d.bind(env, V)
+    assert len(d.guide_candidates) == 3 + 1024
+    assert c.tag == "table5_7_search"
