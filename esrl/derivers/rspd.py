@@ -89,8 +89,8 @@ rolled out beside the ``guide_gains`` entries, and each fresh row keeps the ``gu
 highest J among them as its starts: a search over a family of stabilising closed loops, judged by
 V, before the local optimiser. With ``guide_refine`` = R each row then refines its gains in R rounds
 of ``guide_refine_samples`` gain sets drawn around its best so far (Gaussian in the log-factors,
-from the row's own stream; the step halves every round), a (1, lambda) evolution strategy with
-an elitist archive of the kept plans. Rollouts and J cost forward passes only, batched over rows
+from the row's own stream; the step halves every round), a (1 + lambda) evolution strategy
+(a row moves only to better gains). Rollouts and J cost forward passes only, batched over rows
 and gain sets (drone, 50 states, H = 96: 1024 sets and 4 rounds of 64 in ~15 s); the optimiser
 runs on the kept starts only. Why: with the three fixed gain sets of experiment=table5_7_guided
 the best start scores about twice the optimal prefix's J; after the search and refinement the
