@@ -8,6 +8,9 @@
 # Why (docs/benchmarks.md, session 17): with table5_7_guided, the plan optimiser still started
 # about twice as far in J from the optimal prefix as the optimum; the search's best guide plans
 # start within a few per cent of it, for forward passes only (~15 s per 50 episodes).
+# Measured on the 15 models of the session 16 sweep (re-evaluated; the fit does not depend on the
+# deriver): S 90.5 %, median O 100.19 %, mean O 98.15 %, median R -87,809 (table5_7_guided: S 70.5 %,
+# median O 82.10 %; thesis: 98 %, 95.64 %).
 defaults:
   - table5_7_guided
   - _self_
