@@ -526,8 +526,7 @@ class RSPDDeriver(Deriver):
         if c.guide_start and c.guide_search:
             self.guide_candidates += searched_gains(env.GUIDE, c.guide_search, c.guide_search_range, c.seed)
             self._gain_names = sorted(env.GUIDE)
-            table = np.array([env.GUIDE[k] for k in self._gain_names], dtype=np.float64)
-            self._gain_table = table
+            self._gain_table = table = np.array([env.GUIDE[k] for k in self._gain_names], dtype=np.float64)
             # every candidate's full gain set, (G, d): the guide_gains entries first
             self._gain_values = np.array([[g.get(k, table[j]) for j, k in enumerate(self._gain_names)]
                                           for g in self.guide_candidates], dtype=np.float64)
@@ -619,12 +618,11 @@ class RSPDDeriver(Deriver):
         c = self.config
         if not c.guide_search:
             return [self.guide_plan(X, g) for g in c.guide_gains]
-        K = X.shape[0]
-        best = self._best_guides(X, L, np.broadcast_to(self._gain_values[:, None], (len(self._gain_values), K,
-                                                                                    len(self._gain_names))), None)
+        G, d = self._gain_values.shape
+        best = self._best_guides(X, L, np.broadcast_to(self._gain_values[:, None], (G, X.shape[0], d)), None)
         if c.guide_refine:
             lo, hi = np.log(c.guide_search_range[0]), np.log(c.guide_search_range[1])
-            S, d = c.guide_refine_samples, len(self._gain_names)
+            S = c.guide_refine_samples
             # each row's own stream (from its state, like the random plans): batch-independent
             noise = np.stack([np.random.default_rng([c.seed, episode_key(x), 1]).standard_normal((c.guide_refine, S, d))
                               for x in X], axis=2)  # (rounds, S, K, d)
@@ -674,7 +672,6 @@ class RSPDDeriver(Deriver):
             self.reset(X)
         c = self.config
         H, m = c.horizon, self.env.n_actions
-        gamma, pw = c.gamma, c.path_weight
         if c.adaptive_horizon:
             v_now = np.asarray(self.model.value(X), dtype=np.float64).reshape(K)
             if self._v_prev is not None:
@@ -738,9 +735,7 @@ class RSPDDeriver(Deriver):
             Lr = self.cache_len[rows] - self.index[rows]
             for j, i in enumerate(rows):
                 rem[j, :Lr[j]] = self.cache[i, self.index[i]:self.cache_len[i]]
-            with np.errstate(all="ignore"):  # a diverging prediction is just a bad plan
-                v_cache[rows] = plan_value(self.ms, self.model, gamma, X[rows], rem, Lr, pw, self.penalty, self.frozen)
-            v_cache = np.where(np.isnan(v_cache), -np.inf, v_cache)
+            v_cache[rows] = self._plan_values(X[rows], rem, Lr)
         replace = ~has_cache | (v_cand >= v_cache)
         self.cache[replace] = p_cand[replace]
         self.cache_len[replace] = h[replace]

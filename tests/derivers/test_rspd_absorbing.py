@@ -8,6 +8,7 @@ from esrl import ConfigError
 from esrl.derivers.model_step import ModelStep
 from esrl.derivers.rspd import RSPDConfig, absorbed_lengths, plan_rollout, plan_value, plan_value_and_grad
 from esrl.models.absorbing import AbsorbingV
+from presets import compose_experiment
 from quadratic_v import QuadV
 
 GAMMA = 0.99
@@ -207,20 +208,9 @@ def test_absorbing_steps_is_validated(bad):
 
 def test_rollout_drone_preset_composes_into_a_valid_run():
     """experiment=table5_7_rollout: the crash-aware preset with session 13's RSPD settings on top."""
-    from hydra import compose, initialize_config_module
-    from hydra.core.global_hydra import GlobalHydra
-    from omegaconf import OmegaConf
-
     from esrl.pipeline import prepare
-    from esrl.schema import register_schema
 
-    register_schema()
-    esrl.registry.load_all_plugins()
-    GlobalHydra.instance().clear()
-    with initialize_config_module(config_module="esrl.conf", version_base="1.3"):
-        c = compose("config", overrides=["experiment=table5_7_rollout"])
-    GlobalHydra.instance().clear()
-    OmegaConf.resolve(c)
+    c = compose_experiment("table5_7_rollout")
     assert c.learner.gamma == c.deriver.gamma == 0.99 and c.deriver.absorbing and c.deriver.model == "rk4"
     p = prepare(c)
     d = p.deriver.config

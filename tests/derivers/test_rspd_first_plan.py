@@ -9,6 +9,7 @@ import pytest
 import esrl
 from esrl import ConfigError
 from esrl.derivers import rspd as rspd_mod
+from presets import compose_experiment
 from test_rspd import env_and_v, states
 
 
@@ -209,20 +210,9 @@ def test_guide_refine_needs_the_search():
 
 def test_search_drone_preset_composes_into_a_valid_run():
     """experiment=table5_7_search: table5_7_guided with the guide search and its refinement."""
-    from hydra import compose, initialize_config_module
-    from hydra.core.global_hydra import GlobalHydra
-    from omegaconf import OmegaConf
-
     from esrl.pipeline import prepare
-    from esrl.schema import register_schema
 
-    register_schema()
-    esrl.registry.load_all_plugins()
-    GlobalHydra.instance().clear()
-    with initialize_config_module(config_module="esrl.conf", version_base="1.3"):
-        c = compose("config", overrides=["experiment=table5_7_search"])
-    GlobalHydra.instance().clear()
-    OmegaConf.resolve(c)
+    c = compose_experiment("table5_7_search")
     d = prepare(c).deriver
     cfg = d.config
     assert cfg.guide_start and len(cfg.guide_gains) == 3  # table5_7_guided's fixed sets are kept
