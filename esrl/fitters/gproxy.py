@@ -32,12 +32,13 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
 from esrl.fitters.base import FitData, Fitter, FitResult
 from esrl.fitters import lp as lpmod
-from esrl.fitters.lp import MAX_ABS_COEFF, Status, WarmModels, status_text
+from esrl.fitters.lp import MAX_ABS_COEFF, Status, WarmModels, check_iteration_limit, status_text
 from esrl.fitters.mse import bad_values, failure, take
 from esrl.registry import ConfigError, register
 
@@ -53,7 +54,10 @@ class GProxyConfig:
     warm_start: bool = True
     #: rebuild (cold solve) when more feature columns than this changed since the previous call
     warm_max_changed: int = 4
+    #: seconds per LP solve (a safety net: a solve stopped by it makes the fit depend on load)
     time_limit: float = 60.0
+    #: simplex iterations per cold LP solve (deterministic, unlike time_limit); null: no cap
+    iteration_limit: Optional[int] = None
 
     def __post_init__(self) -> None:
         if not self.epsilon < 0:
@@ -62,6 +66,7 @@ class GProxyConfig:
             raise ConfigError(f"warm_max_changed = {self.warm_max_changed} is invalid: must be >= 0")
         if not self.time_limit > 0:
             raise ConfigError(f"time_limit = {self.time_limit} is invalid: must be > 0 seconds")
+        check_iteration_limit(self.iteration_limit)
 
 
 @register("fitter", "gproxy", config=GProxyConfig)
@@ -97,7 +102,7 @@ class GProxyFitter(Fitter):
         R = len(sub)
         eps = self.config.epsilon
         self.cost, self.lo, self.hi = np.full(R, eps), np.zeros(R), np.ones(R)
-        self.models = WarmModels(self.config.time_limit)
+        self.models = WarmModels(self.config.time_limit, iteration_limit=self.config.iteration_limit)
         self.n_cold = self.n_warm = 0
 
     def fit(self, features: dict[str, np.ndarray], changed: int | None = None) -> FitResult:

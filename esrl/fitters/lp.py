@@ -29,6 +29,8 @@ from dataclasses import dataclass
 import highspy
 import numpy as np
 
+from esrl.registry import ConfigError
+
 log = logging.getLogger(__name__)
 
 INF = highspy.kHighsInf
@@ -171,6 +173,25 @@ class _Robust(threading.local):
 
 _robust = _Robust()
 
+_time_limit_warned = False
+
+
+def check_iteration_limit(v) -> None:
+    """Config check of a fitter's ``iteration_limit`` (simplex iterations per cold solve)."""
+    if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+        raise ConfigError(f"iteration_limit = {v!r} is invalid: must be an integer >= 1 (simplex "
+                          f"iterations per LP solve) or null (no cap)")
+
+
+def warn_time_limit(limit: float) -> None:
+    """Once per process: a solve stopped by wall clock, so this fit depends on machine speed."""
+    global _time_limit_warned
+    if not _time_limit_warned:
+        _time_limit_warned = True
+        log.warning("a HiGHS solve ran into its wall-clock limit (%.3g s) and counts as failed; from here "
+                    "the fit depends on machine load and is not reproducible bit for bit (raise the "
+                    "fitter's time_limit: the simplex iteration caps bound the solves)", limit)
+
 
 @contextmanager
 def robust_solves():
@@ -202,8 +223,9 @@ class RowLP:
     (a replaced row is appended at the end), ``_perm[k]`` is the feature held by HiGHS row k.
     """
 
-    def __init__(self, time_limit: float | None = None):
+    def __init__(self, time_limit: float | None = None, iteration_limit: int | None = None):
         self.time_limit = time_limit
+        self.iteration_limit = iteration_limit
         self.h: highspy.Highs | None = None
         self._perm: list[int] = []
         self._all_cols: np.ndarray | None = None
@@ -215,25 +237,31 @@ class RowLP:
 
     def __getstate__(self):
         # a HiGHS instance cannot be pickled: a copy starts empty (the owner rebuilds on its next fit)
-        return {"time_limit": self.time_limit, "h": None, "_perm": [], "_all_cols": None, "has_basis": False}
+        return {"time_limit": self.time_limit, "iteration_limit": self.iteration_limit, "h": None, "_perm": [],
+                "_all_cols": None, "has_basis": False}
 
     #: HiGHS options: Devex pricing in the dual simplex needs ~25% fewer iterations than the
     #: default (dual steepest edge) on warm re-solves after a row change (measured on the
     #: benchmark problem, N = 1000, q = 30, K = 500), for the same optimum
     #: presolve is off: the dual LPs have only q + 1 rows, and presolve made their cold solves
     #: about 5x slower (0.3 s against 0.06 s, N = 961, K = 961, q = 30)
-    OPTIONS = {"simplex_dual_edge_weight_strategy": 1, "presolve": "off"}
-    #: Warm solves stop after this many simplex iterations or this many seconds and the LP is then
-    #: solved cold. From some bases of nearly rank-deficient LPs (SNGP features that are almost
-    #: linearly dependent) HiGHS 1.16 loops on "possibly singular basis" refactorisations for
-    #: tens of seconds, where a cold solve of the same LP takes 0.05 s (typical warm solves: 20-150
-    #: iterations, 10-50 ms). The time cap is 20x a typical warm solve, so machine load does
-    #: not normally decide which path is taken.
-    WARM_ITERATION_LIMIT = 5000
+    #: the unscaled solution is not cleaned up (simplex_unscaled_solution_strategy 0): on the
+    #: badly scaled duals of nearly dependent SNGP features (matrix entries 1e-9 .. 1) HiGHS
+    #: solved the scaled LP in a few hundred iterations, found a 1e-7 .. 5e-6 bound violation
+    #: after unscaling, and then spent seconds re-solving the unscaled LP ("possibly dual
+    #: unbounded") at ~100 iterations per second. Measured on the 40 slowest LPs of a drone
+    #: ModeABC fit (Table 5.7, seed 11): 14 of them hit a 5 s limit with the cleanup and none
+    #: without it (81.5 s against 10.9 s in all), with the same optimum where both finish.
+    OPTIONS = {"simplex_dual_edge_weight_strategy": 1, "presolve": "off", "simplex_unscaled_solution_strategy": 0}
+    #: Warm solves stop after this many simplex iterations and the LP is then solved cold
+    #: (typical warm solves: 20-150 iterations, the largest seen 1432). From some bases of nearly
+    #: rank-deficient LPs HiGHS loops for thousands of iterations where a cold solve takes 0.05 s.
+    #: Every cap that decides a fit's path counts iterations, not seconds, so that the path (and
+    #: the model) does not depend on machine load; the wall-clock ``time_limit`` is a safety net.
+    WARM_ITERATION_LIMIT = 2500
     #: solvers tried, in this order, after a cold dual simplex solve failed numerically
     FALLBACKS = (("simplex_strategy", 4), ("solver", "ipm"))
     DEFAULTS = {"simplex_strategy": 1, "solver": "choose"}
-    WARM_TIME_LIMIT = 1.0
 
     def build(self, A: np.ndarray, cost, lo, hi) -> None:
         """(Re)load the whole LP; the next solve is cold."""
@@ -303,11 +331,12 @@ class RowLP:
         # seconds in all. Move the limit forward before every run.
         h = self.h
         limit = self.time_limit if self.time_limit is not None and np.isfinite(self.time_limit) else np.inf
-        if warm:
-            limit = min(limit, self.WARM_TIME_LIMIT)
         h.setOptionValue("time_limit", float(h.getRunTime() + limit) if np.isfinite(limit) else INF)
-        h.setOptionValue("simplex_iteration_limit", self.WARM_ITERATION_LIMIT if warm else highspy.kHighsIInf)
+        cold_cap = highspy.kHighsIInf if self.iteration_limit is None else int(self.iteration_limit)
+        h.setOptionValue("simplex_iteration_limit", self.WARM_ITERATION_LIMIT if warm else cold_cap)
         h.run()
+        if h.getModelStatus() == Status.kTimeLimit:
+            warn_time_limit(limit)
 
     def solve(self) -> LPSolution:
         h = self.h
@@ -387,18 +416,19 @@ class WarmModels:
     Pickling / deep-copying drops the live models (the copy rebuilds on its first fit).
     """
 
-    def __init__(self, time_limit: float | None = None, keep: int = 4):
-        self.time_limit, self.keep = time_limit, keep
+    def __init__(self, time_limit: float | None = None, keep: int = 4, iteration_limit: int | None = None):
+        self.time_limit, self.keep, self.iteration_limit = time_limit, keep, iteration_limit
         self._models: OrderedDict[int, tuple[RowLP, FeatureCache]] = OrderedDict()
 
     def get(self, q: int) -> tuple[RowLP, FeatureCache]:
         if q in self._models:
             self._models.move_to_end(q)
         else:
-            self._models[q] = (RowLP(self.time_limit), FeatureCache())
+            self._models[q] = (RowLP(self.time_limit, self.iteration_limit), FeatureCache())
             while len(self._models) > self.keep:
                 self._models.popitem(last=False)
         return self._models[q]
 
     def __getstate__(self):
-        return {"time_limit": self.time_limit, "keep": self.keep, "_models": OrderedDict()}
+        return {"time_limit": self.time_limit, "keep": self.keep, "iteration_limit": self.iteration_limit,
+                "_models": OrderedDict()}

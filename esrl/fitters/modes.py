@@ -68,7 +68,8 @@ from typing import Optional
 import numpy as np
 
 from esrl.fitters.base import FitData, Fitter, FitResult
-from esrl.fitters.lp import MAX_ABS_COEFF, Status, WarmModels, solve_dense_qp, solve_ldp, status_text
+from esrl.fitters.lp import (MAX_ABS_COEFF, Status, WarmModels, check_iteration_limit, solve_dense_qp, solve_ldp,
+                             status_text)
 from esrl.fitters.mse import (bad_values, bellman_design, bounded_lstsq, check_coef_bound, check_coef_norm,
                               coef_bounds, condition_a_weights, failure, lstsq, same_q, take)
 from esrl.registry import ConfigError, register
@@ -183,11 +184,15 @@ class ModeABCConfig:
     warm_start: bool = True
     #: rebuild (cold solve) when more feature columns than this changed since the previous call
     warm_max_changed: int = 4
-    #: seconds per LP solve; a solve that runs out counts as failed (worst fitness). Normal
-    #: solves take 0.01-0.3 s (N = 1000, K = 1000, q = 30, loaded machine); HiGHS was seen
-    #: stalling for a minute on nearly rank-deficient SNGP feature sets, and a long limit let a
-    #: few such candidates eat most of an evolution's time
-    time_limit: float = 3.0
+    #: simplex iterations per cold LP solve; a solve that runs out counts as failed (worst
+    #: fitness). An iteration cap, unlike a time cap, fails the same candidates on any machine
+    #: at any load, so a seed gives the same model. Normal cold solves take 200-1500 iterations
+    #: (N = 2524, K = 1000, q = 30); HiGHS was seen looping for tens of thousands on nearly
+    #: rank-deficient SNGP feature sets. null: no cap
+    iteration_limit: Optional[int] = 10000
+    #: seconds per LP solve: a safety net only (a solve stopped by it makes the fit depend on
+    #: machine load, and esrl warns); the iteration caps are what normally ends a stalled solve
+    time_limit: float = 60.0
 
     def __post_init__(self) -> None:
         if not (self.w1 >= 0 and self.w2 > 0 and self.w3 > 0):
@@ -203,6 +208,7 @@ class ModeABCConfig:
         _check_support(self.support)
         _check_zero_reward(self.zero_reward)
         _check_time_limit(self.time_limit)
+        check_iteration_limit(self.iteration_limit)
         if self.condition_b not in ("hard", "penalty"):
             raise ConfigError(f"condition_b = {self.condition_b!r} is invalid; valid: hard, penalty")
         if not self.w_b > 0:
@@ -402,7 +408,7 @@ class ModeABCFitter(_BellmanFitter):
         mu_hi = cfg.w_b if cfg.condition_b == "penalty" else np.inf
         self.col_hi = np.concatenate([np.full(N, cfg.w1), np.zeros(N), [np.inf], np.full(K, mu_hi)])
         self.bounded = cfg.coef_bound is not None
-        self.models = WarmModels(cfg.time_limit)
+        self.models = WarmModels(cfg.time_limit, iteration_limit=cfg.iteration_limit)
         self.n_cold = self.n_warm = 0
         # reject(): the LP state of the fit before the last one, to warm-start the next candidate
         # from the accepted model's optimal basis (not from the rejected candidate's)

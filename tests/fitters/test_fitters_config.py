@@ -30,6 +30,8 @@ def test_all_registered_with_defaults():
     ("mse", {"lasso_alpha": -0.5}, ["lasso_alpha = -0.5"]),
     ("proxy", {"dist_reference": "x"}, ["'x'", "true_best"]),
     ("gproxy", {"epsilon": 0.001}, ["epsilon = 0.001"]),
+    ("modeabc", {"iteration_limit": 0}, ["iteration_limit = 0", "integer >= 1", "null"]),
+    ("gproxy", {"iteration_limit": -5}, ["iteration_limit = -5", "integer >= 1"]),
     ("horizon", {"base": "nope"}, ["'nope'", "modeabc"]),
     ("horizon", {"base": "horizon"}, ["'horizon'"]),
     ("horizon", {"rule": "mean"}, ["'mean'", "max, min"]),

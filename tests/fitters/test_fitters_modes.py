@@ -504,3 +504,45 @@ def test_time_limit_is_per_solve_not_cumulative():
     while time.perf_counter() - t0 < 1.5:
         results.append(f.fit(F))
     assert len(results) > 10 and all(r.feasible and np.isfinite(r.fitness) for r in results)
+
+
+def test_iteration_cap_fails_a_candidate_on_any_machine():
+    # The cap that fails a stalled candidate counts simplex iterations, not seconds: a cold solve
+    # needing more than iteration_limit iterations fails (worst fitness) however fast the machine,
+    # and the same fit without the cap is optimal.
+    data, feats, *_ = random_problem(7, N=60, q=4, K=30)
+    free = make("modeabc", support="support", warm_start=False, iteration_limit=None)
+    free.bind(data)
+    F = feats(free.needs)
+    ok = free.fit(F)
+    assert ok.feasible and np.isfinite(ok.fitness)
+    need = free.models.get(4)[0].h.getInfo().simplex_iteration_count
+    assert need > 2
+    capped = make("modeabc", support="support", warm_start=False, iteration_limit=need - 1)
+    capped.bind(data)
+    bad = capped.fit(F)
+    assert not bad.feasible and bad.fitness == np.inf
+    enough = make("modeabc", support="support", warm_start=False, iteration_limit=2 * need)
+    enough.bind(data)
+    assert enough.fit(F).fitness == ok.fitness
+
+
+def test_warm_solves_have_no_wall_clock_cap_of_their_own():
+    # A warm re-solve used to stop after 1 s of wall clock, so on a loaded machine a slow warm
+    # solve took the cold path and the evolution another course. Only the configured safety net
+    # (here: none) may bound a solve in time; the warm cap is an iteration count.
+    from esrl.fitters.lp import RowLP
+
+    data, feats, *_ = random_problem(8, N=40, q=3, K=10)
+    f = make("modeabc", support="support", time_limit=1e9)
+    f.bind(data)
+    F = feats(f.needs)
+    f.fit(F)
+    F2 = {k: v.copy() for k, v in F.items()}
+    for k in F2:
+        F2[k][:, 1] = np.tanh(F2[k][:, 1] * 1.3)
+    r = f.fit(F2, changed=1)
+    assert r.info["warm"]
+    h = f.models.get(3)[0].h
+    assert h.getOptionValue("time_limit")[1] >= 1e9 - 1  # moved forward by the full safety net
+    assert h.getOptionValue("simplex_iteration_limit")[1] == RowLP.WARM_ITERATION_LIMIT

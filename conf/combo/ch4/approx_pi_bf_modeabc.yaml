@@ -15,6 +15,7 @@ learner:
   fitter_config:
     omega: -0.001  # Table 4.1
     time_limit: 60.0  # one LP with ~440 columns per iteration
+    iteration_limit: null  # (the default cap is sized for SNGP's small LPs)
   states: grid
   counts: [31, 31]
 seed: ${replicate}

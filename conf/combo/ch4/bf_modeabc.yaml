@@ -8,7 +8,9 @@ regressor:
   counts: ${esrl_bf_grid:${replicate},2}
 fitter:
   omega: -0.001  # Table 4.1
-  # one LP with ~3500 columns per model (not thousands of small SNGP solves): give it time
+  # one LP with ~3500 columns per model (not thousands of small SNGP solves): no iteration cap
+  # (the default 10,000 is sized for SNGP's small LPs) and a long safety net
+  iteration_limit: null
   time_limit: 600.0
 sr_data:
   states: grid

@@ -27,8 +27,8 @@ fitter sees one changed column (its ``changed`` hint) whenever only one feature 
 (c) **Independence** (``independence_tol``, default 1e-7; beyond the thesis): a node whose outputs
 are a linear combination of the constant and the features above it (relative residual <= tol) is
 skipped too. Such a feature adds nothing to the model's span, and a feature set with exactly
-dependent columns is singular for the fitter: ModeABC's LP then stalls in HiGHS for up to its
-time limit (measured: condition numbers 1e16-1e21 on most of the slow LPs of a ModeABC
+dependent columns is singular for the fitter: ModeABC's LP then stalls in HiGHS up to its
+iteration cap (measured: condition numbers 1e16-1e21 on most of the slow LPs of a ModeABC
 evolution), so skipping it both frees its slot for a useful feature and keeps fits fast. The
 test runs on sketches of the outputs (times a fixed Gaussian matrix with 2 max_features + 16
 columns, cached per node): an exact linear dependence holds for the sketches as well, and the
