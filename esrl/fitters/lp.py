@@ -133,6 +133,8 @@ def solve_dense_qp(hdiag: np.ndarray, cost: np.ndarray, G: np.ndarray, g_upper: 
     h.passModel(model)
     h.run()
     status = h.getModelStatus()
+    if status == Status.kTimeLimit:
+        warn_time_limit(time_limit)
     x = np.array(h.getSolution().col_value) if status == Status.kOptimal else None
     return QPResult(status, x, int(h.getInfo().qp_iteration_count))
 

@@ -546,3 +546,22 @@ def test_warm_solves_have_no_wall_clock_cap_of_their_own():
     h = f.models.get(3)[0].h
     assert h.getOptionValue("time_limit")[1] >= 1e9 - 1  # moved forward by the full safety net
     assert h.getOptionValue("simplex_iteration_limit")[1] == RowLP.WARM_ITERATION_LIMIT
+
+
+def test_a_solve_stopped_by_the_clock_fails_and_warns(monkeypatch, caplog):
+    # The wall-clock limit is only a safety net; when it does stop a solve, the fit depends on
+    # machine load from there, and the user is told so (once per process).
+    import logging
+
+    from esrl.fitters import lp
+
+    monkeypatch.setattr(lp, "_time_limit_warned", False)
+    data, feats, *_ = random_problem(9, N=60, q=4, K=30)
+    f = make("modeabc", support="support", warm_start=False, time_limit=1e-9)
+    f.bind(data)
+    with caplog.at_level(logging.WARNING, logger="esrl.fitters.lp"):
+        r = f.fit(feats(f.needs))
+        f.fit(feats(f.needs))
+    assert not r.feasible and r.fitness == np.inf and "kTimeLimit" in r.reason
+    warned = [m for m in caplog.messages if "not reproducible" in m]
+    assert len(warned) == 1 and "1e-09 s" in warned[0]
