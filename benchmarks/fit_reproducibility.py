@@ -55,7 +55,7 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--hogs", default="0", help="busy processes per run, comma-separated, cycled")
     ap.add_argument("overrides", nargs="*")
-    a = ap.parse_args()
+    a = ap.parse_intermixed_args()
     hogs = [int(h) for h in a.hogs.split(",")]
     if a.runs < 1 or any(h < 0 for h in hogs):
         ap.error(f"--runs {a.runs} / --hogs {a.hogs} invalid: need runs >= 1 and hogs >= 0")

@@ -16,6 +16,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from esrl import registry
+from esrl.fitters.lp import robust_solves
 from esrl.io.stage_lock import stage_lock
 from esrl.registry import ConfigError
 
@@ -651,15 +652,16 @@ def final_fit_info(fitter, model, data) -> dict:
     try:
         feats = {name: model.features(data.point_sets[name]) for name in fitter.needs if name in data.point_sets}
         fitter.bind(data)
-        res = fitter.fit(feats)
-        for _ in range(FINAL_FIT_RETRIES):
-            if res.feasible:
-                break
-            # a cold LP of a large feature set can run past the fitter's per-solve time limit (seen on
-            # the drone with unbounded weights: HiGHS kTimeLimit at 3 s under load) while the evolution
-            # scored it warm; the next call starts from the basis the failed one reached
-            log.info("final fit of the chosen model failed (%s); solving again", res.reason)
+        # the evolution may have scored this model warm; a cold solve of it can fail numerically
+        # (HiGHS "unknown"), so the LP fitters get their fallback solvers here
+        with robust_solves():
             res = fitter.fit(feats)
+            for _ in range(FINAL_FIT_RETRIES):
+                if res.feasible:
+                    break
+                # the next call starts from the basis the failed one reached
+                log.info("final fit of the chosen model failed (%s); solving again", res.reason)
+                res = fitter.fit(feats)
     except Exception as e:  # diagnostics only: never fail the run here
         log.warning("final fit info unavailable (%s: %s)", type(e).__name__, e)
         return {}

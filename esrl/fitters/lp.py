@@ -262,8 +262,13 @@ class RowLP:
     #: the model) does not depend on machine load; the wall-clock ``time_limit`` is a safety net.
     WARM_ITERATION_LIMIT = 2500
     #: solvers tried, in this order, after a cold dual simplex solve failed numerically
-    FALLBACKS = (("simplex_strategy", 4), ("solver", "ipm"))
-    DEFAULTS = {"simplex_strategy": 1, "solver": "choose"}
+    #: (options, in this order) after a cold solve failed inside :func:`robust_solves`: the dual
+    #: simplex with HiGHS' clean-up of the unscaled solution, the primal simplex, the interior-point
+    #: method (the clean-up on for all of them; no iteration cap, only the time limit)
+    FALLBACKS = ({"simplex_unscaled_solution_strategy": 1},
+                 {"simplex_unscaled_solution_strategy": 1, "simplex_strategy": 4},
+                 {"simplex_unscaled_solution_strategy": 1, "solver": "ipm"})
+    DEFAULTS = {"simplex_strategy": 1, "solver": "choose", **OPTIONS}
 
     def build(self, A: np.ndarray, cost, lo, hi) -> None:
         """(Re)load the whole LP; the next solve is cold."""
@@ -327,14 +332,14 @@ class RowLP:
         self.has_basis = True
         return True
 
-    def _run(self, warm: bool) -> None:
+    def _run(self, warm: bool, capped: bool = True) -> None:
         # HiGHS' time_limit counts the total run time of the Highs object, not of one run: a
         # model re-solved thousands of times (SNGP) would hit it for good after time_limit
         # seconds in all. Move the limit forward before every run.
         h = self.h
         limit = self.time_limit if self.time_limit is not None and np.isfinite(self.time_limit) else np.inf
         h.setOptionValue("time_limit", float(h.getRunTime() + limit) if np.isfinite(limit) else INF)
-        cold_cap = highspy.kHighsIInf if self.iteration_limit is None else int(self.iteration_limit)
+        cold_cap = highspy.kHighsIInf if self.iteration_limit is None or not capped else int(self.iteration_limit)
         h.setOptionValue("simplex_iteration_limit", self.WARM_ITERATION_LIMIT if warm else cold_cap)
         h.run()
         if h.getModelStatus() == Status.kTimeLimit:
@@ -353,16 +358,18 @@ class RowLP:
             status = h.getModelStatus()
             warm = False
         if _robust.active and status not in SETTLED:
-            # a cold dual simplex that ended in numerical trouble (HiGHS: "unknown", time limit):
-            # the primal simplex and then the interior-point method get one try each
-            for option, value in self.FALLBACKS:
-                log.debug("cold HiGHS solve ended with %s; retrying with %s = %s", status_text(status), option, value)
+            # a cold dual simplex that ended in numerical trouble (HiGHS: "unknown", a cap): each
+            # fallback gets one try
+            for options in self.FALLBACKS:
+                log.debug("cold HiGHS solve ended with %s; retrying with %s", status_text(status), options)
                 h.clearSolver()
-                h.setOptionValue(option, value)
+                for option, value in options.items():
+                    h.setOptionValue(option, value)
                 try:
-                    self._run(False)
+                    self._run(False, capped=False)
                 finally:
-                    h.setOptionValue(option, self.DEFAULTS[option])
+                    for option in options:
+                        h.setOptionValue(option, self.DEFAULTS[option])
                 status = h.getModelStatus()
                 if status in SETTLED:
                     break

@@ -565,3 +565,23 @@ def test_a_solve_stopped_by_the_clock_fails_and_warns(monkeypatch, caplog):
     assert not r.feasible and r.fitness == np.inf and "kTimeLimit" in r.reason
     warned = [m for m in caplog.messages if "not reproducible" in m]
     assert len(warned) == 1 and "1e-09 s" in warned[0]
+
+
+def test_final_refits_fall_back_past_the_iteration_cap():
+    # Inside robust_solves (final refits, whose failure would lose the evolved model) a cold solve
+    # that ran into the cap gets HiGHS' fallbacks without a cap, and finds the uncapped optimum.
+    from esrl.fitters.lp import robust_solves
+
+    data, feats, *_ = random_problem(10, N=60, q=4, K=30)
+    free = make("modeabc", support="support", warm_start=False, iteration_limit=None)
+    free.bind(data)
+    F = feats(free.needs)
+    ok = free.fit(F)
+    capped = make("modeabc", support="support", warm_start=False, iteration_limit=1)
+    capped.bind(data)
+    assert not capped.fit(F).feasible
+    with robust_solves():
+        r = capped.fit(F)
+    assert r.feasible and r.fitness == pytest.approx(ok.fitness, rel=1e-9)
+    np.testing.assert_allclose(r.coef, ok.coef, rtol=1e-6, atol=1e-9)
+    assert not capped.fit(F).feasible  # and the cap holds again outside
