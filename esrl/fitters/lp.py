@@ -261,8 +261,8 @@ class RowLP:
     #: Every cap that decides a fit's path counts iterations, not seconds, so that the path (and
     #: the model) does not depend on machine load; the wall-clock ``time_limit`` is a safety net.
     WARM_ITERATION_LIMIT = 2500
-    #: solvers tried, in this order, after a cold dual simplex solve failed numerically
-    #: (options, in this order) after a cold solve failed inside :func:`robust_solves`: the dual
+    #: solvers tried (options, in this order) after a cold solve failed inside
+    #: :func:`robust_solves`: the dual
     #: simplex with HiGHS' clean-up of the unscaled solution, the primal simplex, the interior-point
     #: method (the clean-up on for all of them; no iteration cap, only the time limit)
     FALLBACKS = ({"simplex_unscaled_solution_strategy": 1},
