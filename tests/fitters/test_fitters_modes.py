@@ -506,24 +506,28 @@ def test_time_limit_is_per_solve_not_cumulative():
     assert len(results) > 10 and all(r.feasible and np.isfinite(r.fitness) for r in results)
 
 
+def cold_modeabc(data, **over):
+    """A bound ModeABC fitter on the support points that solves every LP cold."""
+    f = make("modeabc", support="support", warm_start=False, **over)
+    f.bind(data)
+    return f
+
+
 def test_iteration_cap_fails_a_candidate_on_any_machine():
     # The cap that fails a stalled candidate counts simplex iterations, not seconds: a cold solve
     # needing more than iteration_limit iterations fails (worst fitness) however fast the machine,
     # and the same fit without the cap is optimal.
     data, feats, *_ = random_problem(7, N=60, q=4, K=30)
-    free = make("modeabc", support="support", warm_start=False, iteration_limit=None)
-    free.bind(data)
+    free = cold_modeabc(data, iteration_limit=None)
     F = feats(free.needs)
     ok = free.fit(F)
     assert ok.feasible and np.isfinite(ok.fitness)
     need = free.models.get(4)[0].h.getInfo().simplex_iteration_count
     assert need > 2
-    capped = make("modeabc", support="support", warm_start=False, iteration_limit=need - 1)
-    capped.bind(data)
+    capped = cold_modeabc(data, iteration_limit=need - 1)
     bad = capped.fit(F)
     assert not bad.feasible and bad.fitness == np.inf
-    enough = make("modeabc", support="support", warm_start=False, iteration_limit=2 * need)
-    enough.bind(data)
+    enough = cold_modeabc(data, iteration_limit=2 * need)
     assert enough.fit(F).fitness == ok.fitness
 
 
@@ -557,8 +561,7 @@ def test_a_solve_stopped_by_the_clock_fails_and_warns(monkeypatch, caplog):
 
     monkeypatch.setattr(lp, "_time_limit_warned", False)
     data, feats, *_ = random_problem(9, N=60, q=4, K=30)
-    f = make("modeabc", support="support", warm_start=False, time_limit=1e-9)
-    f.bind(data)
+    f = cold_modeabc(data, time_limit=1e-9)
     with caplog.at_level(logging.WARNING, logger="esrl.fitters.lp"):
         r = f.fit(feats(f.needs))
         f.fit(feats(f.needs))
@@ -573,12 +576,10 @@ def test_final_refits_fall_back_past_the_iteration_cap():
     from esrl.fitters.lp import robust_solves
 
     data, feats, *_ = random_problem(10, N=60, q=4, K=30)
-    free = make("modeabc", support="support", warm_start=False, iteration_limit=None)
-    free.bind(data)
+    free = cold_modeabc(data, iteration_limit=None)
     F = feats(free.needs)
     ok = free.fit(F)
-    capped = make("modeabc", support="support", warm_start=False, iteration_limit=1)
-    capped.bind(data)
+    capped = cold_modeabc(data, iteration_limit=1)
     assert not capped.fit(F).feasible
     with robust_solves():
         r = capped.fit(F)
