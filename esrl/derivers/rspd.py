@@ -382,6 +382,11 @@ class RSPDConfig:
     guide_search: int = 0
     #: the factor range [low, high] of the gains of the guide search (0 < low <= high)
     guide_search_range: list[float] = field(default_factory=lambda: [0.3, 8.0])
+    #: with ``guide_search`` > 0: overrides of the env's gains as the centre of the search (each
+    #: searched gain is its value here times the factor). A gain whose centre is 0 is not searched
+    #: (a factor cannot move it), so e.g. the drone's ``glide`` (0 in Drone.GUIDE) is searched only
+    #: when given here; {} = the env's own table
+    guide_search_base: dict[str, float] = field(default_factory=dict)
     #: with ``guide_search`` > 0: the number of guide starts each fresh row keeps (the best by J)
     guide_keep: int = 3
     #: with ``guide_search`` > 0: rounds of a per-row refinement of the gains after the search (an
@@ -432,6 +437,13 @@ class RSPDConfig:
         if self.guide_refine and not self.guide_search:
             raise ConfigError(f"guide_refine = {self.guide_refine} needs guide_search > 0 (it refines the search's "
                               f"best gains); set guide_search or guide_refine = 0")
+        for k, v in self.guide_search_base.items():
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+                raise ConfigError(f"guide_search_base.{k} = {v!r} is invalid: must be a finite number >= 0")
+        self.guide_search_base = {k: float(v) for k, v in self.guide_search_base.items()}
+        if self.guide_search_base and not self.guide_search:
+            raise ConfigError(f"guide_search_base = {self.guide_search_base} needs guide_search > 0 (it is the "
+                              f"centre of the search); set guide_search or guide_search_base = {{}}")
         if self.guide_search and not self.guide_start:
             raise ConfigError(f"guide_search = {self.guide_search} needs guide_start = true (it searches the guide "
                               f"start's gains); set guide_start = true or guide_search = 0")
@@ -453,11 +465,17 @@ class RSPDConfig:
                 raise ConfigError(f"{name} = {v} is invalid: must be a finite number >= 0")
 
 
+def searched_names(table: dict) -> list[str]:
+    """The gains of ``table`` that the guide search scales: the nonzero ones, sorted."""
+    return sorted(k for k, v in table.items() if v != 0)
+
+
 def searched_gains(table: dict, n: int, factor_range: list[float], seed: int) -> list[dict[str, float]]:
-    """``n`` quasi-random gain sets of the guide search: every gain of ``table`` times a factor
-    exp(U(log low, log high)), the U from a scrambled Halton sequence (scipy.stats.qmc) seeded by
-    ``seed``, so the same config gives the same sets."""
-    names = sorted(table)
+    """``n`` quasi-random gain sets of the guide search: every nonzero gain of ``table`` times a
+    factor exp(U(log low, log high)), the U from a scrambled Halton sequence (scipy.stats.qmc)
+    seeded by ``seed``, so the same config gives the same sets (the zero gains are left out, so a
+    table that gains a zero entry keeps its sets)."""
+    names = searched_names(table)
     z = qmc.Halton(len(names), scramble=True, seed=seed).random(n)
     lo, hi = np.log(factor_range[0]), np.log(factor_range[1])
     f = np.exp(lo + z * (hi - lo))
@@ -493,6 +511,10 @@ class RSPDDeriver(Deriver):
                 if bad:
                     raise ConfigError(f"deriver=rspd: guide_gains has unknown gains {bad} for env={env.plugin_name}; "
                                       f"valid: {sorted(known)}")
+        bad = sorted(set(self.config.guide_search_base) - set(known or ()))
+        if self.config.guide_search and known is not None and bad:
+            raise ConfigError(f"deriver=rspd: guide_search_base has unknown gains {bad} for env={env.plugin_name}; "
+                              f"valid: {sorted(known)}")
         if self.config.guide_search and known is None:
             raise ConfigError(f"deriver=rspd: guide_search = {self.config.guide_search} needs an env with a table of "
                               f"guide gains (GUIDE), which env={env.plugin_name} has not; valid: env=drone, "
@@ -524,9 +546,12 @@ class RSPDDeriver(Deriver):
                         if c.state_penalty > 0 else None)
         self.guide_candidates = list(c.guide_gains)
         if c.guide_start and c.guide_search:
-            self.guide_candidates += searched_gains(env.GUIDE, c.guide_search, c.guide_search_range, c.seed)
+            base = {**env.GUIDE, **c.guide_search_base}
+            self.guide_candidates += searched_gains(base, c.guide_search, c.guide_search_range, c.seed)
             self._gain_names = sorted(env.GUIDE)
-            self._gain_table = table = np.array([env.GUIDE[k] for k in self._gain_names], dtype=np.float64)
+            self._gain_table = table = np.array([base[k] for k in self._gain_names], dtype=np.float64)
+            # the columns the search scales (the refinement moves these only)
+            self._searched = np.array([k in searched_names(base) for k in self._gain_names])
             # every candidate's full gain set, (G, d): the guide_gains entries first
             self._gain_values = np.array([[g.get(k, table[j]) for j, k in enumerate(self._gain_names)]
                                           for g in self.guide_candidates], dtype=np.float64)
@@ -624,13 +649,18 @@ class RSPDDeriver(Deriver):
             lo, hi = np.log(c.guide_search_range[0]), np.log(c.guide_search_range[1])
             S = c.guide_refine_samples
             # each row's own stream (from its state, like the random plans): batch-independent
-            noise = np.stack([np.random.default_rng([c.seed, episode_key(x), 1]).standard_normal((c.guide_refine, S, d))
-                              for x in X], axis=2)  # (rounds, S, K, d)
+            cols = self._searched
+            ds = int(cols.sum())
+            noise = np.stack([np.random.default_rng([c.seed, episode_key(x), 1]).standard_normal((c.guide_refine, S, ds))
+                              for x in X], axis=2)  # (rounds, S, K, ds)
             sigma = (hi - lo) / 4
             for r in range(c.guide_refine):
-                z_best = np.log(best[2][0] / self._gain_table)  # (K, d): each row's best log-factors
-                z = np.clip(z_best[None] + sigma * noise[r], lo, hi)  # (S, K, d)
-                best = self._best_guides(X, L, self._gain_table * np.exp(z), best)
+                with np.errstate(divide="ignore"):  # a best gain of 0 (a fixed entry): -inf, clipped to low
+                    z_best = np.log(best[2][0][:, cols] / self._gain_table[cols])  # (K, ds): each row's best log-factors
+                z = np.clip(z_best[None] + sigma * noise[r], lo, hi)  # (S, K, ds)
+                values = np.repeat(best[2][0][None], S, axis=0)  # the gains not searched stay the row's best's
+                values[:, :, cols] = self._gain_table[cols] * np.exp(z)
+                best = self._best_guides(X, L, values, best)
                 sigma /= 2
         return list(best[1])
 

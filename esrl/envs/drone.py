@@ -362,7 +362,7 @@ class Drone(Env):
     #: gains of ``guide_action``: position / velocity (horizontal, vertical), attitude, rate loops
     #: (rates up to 10 rad/s: the Table 5.6 preset does not constrain them, see TrajOptConfig)
     GUIDE = dict(kp_xy=3.0, kd_xy=3.0, kp_z=3.0, kd_z=4.0, a_xy_max=6.0, k_att=8.0, eul_rate_max=10.0,
-                 pqr_max=10.0, k_rate=25.0)
+                 pqr_max=10.0, k_rate=25.0, glide=0.0, full_thrust=0.0)
 
     def guide_action(self, x: np.ndarray, gains: dict | None = None) -> np.ndarray:
         """(B, 4) actions of a cascaded hand-tuned controller that levels the drone and flies it to
@@ -387,7 +387,10 @@ class Drone(Env):
         a[:, :2] = col["kp_xy"] * e[:, :2] - col["kd_xy"] * vel[:, :2]
         nrm = np.linalg.norm(a[:, :2], axis=1, keepdims=True)
         a[:, :2] *= np.minimum(1.0, col["a_xy_max"] / np.maximum(nrm, 1e-12))
-        a[:, 2] = vec["kp_z"] * e[:, 2] - vec["kd_z"] * vel[:, 2] + c.g
+        # the height target: the goal's, raised by ``glide`` x the horizontal distance to the goal
+        # (a glide slope: 0 = descend at once, > 0 = stay up until the drone is over the goal)
+        ez = e[:, 2] + vec["glide"] * np.linalg.norm(e[:, :2], axis=1)
+        a[:, 2] = vec["kp_z"] * ez - vec["kd_z"] * vel[:, 2] + c.g
         a[:, 2] = np.maximum(a[:, 2], 0.2 * c.g)  # keep the thrust vector pointing up
         # thrust direction in the yaw frame: f1 = -T c(ph) s(th), f2 = T s(ph), f3 = T c(ph) c(th)
         cps, sps = np.cos(ps), np.sin(ps)
@@ -396,10 +399,12 @@ class Drone(Env):
         fn = np.sqrt(f1 ** 2 + f2 ** 2 + a[:, 2] ** 2)
         ph_d = np.arcsin(np.clip(f2 / fn, -0.9, 0.9))
         th_d = np.arctan2(-f1, a[:, 2])
-        # thrust: the desired acceleration projected on the body up axis
         cph, sph, cth, sth = np.cos(ph), np.sin(ph), np.cos(th), np.sin(th)
         up = np.stack([-(cph * sth * cps + sph * sps), -(cph * sth * sps - sph * cps), cph * cth], axis=1)
-        T = c.m * np.einsum("bi,bi->b", a, up)
+        # thrust: the desired acceleration projected on the body up axis, blended by ``full_thrust``
+        # with its whole norm (1: thrust for the whole acceleration while the drone still turns)
+        T = c.m * ((1.0 - vec["full_thrust"]) * np.einsum("bi,bi->b", a, up)
+                   + vec["full_thrust"] * np.linalg.norm(a, axis=1))
         # attitude: Euler-rate demands, mapped to body rates by W^-1
         er = np.clip(col["k_att"] * (np.stack([ph_d, th_d, -ps], axis=1) - x[:, 3:6]),
                      -col["eul_rate_max"], col["eul_rate_max"])

@@ -145,6 +145,43 @@ def test_searched_gains_scale_every_gain_within_the_range_and_follow_the_seed():
     assert rspd_mod.searched_gains(table, 64, [0.25, 4.0], seed=4) != sets
 
 
+def test_searched_gains_leave_out_the_zero_gains():
+    """A gain whose centre is 0 cannot be scaled: it is not a dimension of the search, so a table
+    that gains a zero entry (the drone's glide) keeps exactly the sets it had."""
+    table = {"a": 2.0, "b": 0.5, "c": 10.0}
+    sets = rspd_mod.searched_gains({**table, "ab": 0.0}, 16, [0.25, 4.0], seed=3)
+    assert sets == rspd_mod.searched_gains(table, 16, [0.25, 4.0], seed=3)
+    assert rspd_mod.searched_names({**table, "ab": 0.0}) == ["a", "b", "c"]
+
+
+def test_guide_search_base_centres_the_search_and_the_refinement_keeps_the_rest():
+    env, _, d = drone_rspd(guide_start=True, guide_search=16, guide_keep=2, guide_refine=2, guide_refine_samples=4,
+                           guide_search_base={"glide": 0.5, "kp_z": 6.0}, guide_gains=[{"full_thrust": 1.0}])
+    searched = d.guide_candidates[1:]
+    glide = np.array([g["glide"] for g in searched])
+    kp_z = np.array([g["kp_z"] for g in searched])
+    assert glide.min() >= 0.5 * 0.3 and glide.max() <= 0.5 * 8.0 and np.ptp(glide) > 0
+    assert kp_z.min() >= 6.0 * 0.3 and kp_z.max() <= 6.0 * 8.0
+    assert all("full_thrust" not in g for g in searched)  # 0 in the env's table: not searched
+    # the refinement: its candidates keep each row's best value of the gains not searched
+    X = states(env, "drone", 3, 21)
+    seen = []
+    orig = d._best_guides
+
+    def spy(X_, L_, values, best):
+        seen.append((np.array(values), None if best is None else np.array(best[2][0])))
+        return orig(X_, L_, values, best)
+
+    d._best_guides = spy
+    d.guide_starts(X, np.full(3, 6))
+    col = d._gain_names.index("full_thrust")
+    assert len(seen) == 3  # the search, then 2 rounds
+    for values, best in seen[1:]:
+        np.testing.assert_array_equal(values[:, :, col], np.broadcast_to(best[:, col], values.shape[:2]))
+        j = d._gain_names.index("glide")
+        assert values[:, :, j].min() >= 0.5 * 0.3 - 1e-12 and values[:, :, j].max() <= 0.5 * 8.0 + 1e-12
+
+
 def test_guide_search_keeps_each_rows_best_guide_plans_by_J():
     env, _, d = drone_rspd(guide_start=True, random_starts=0, guide_gains=[{}, FAST], guide_search=12, guide_keep=3)
     assert len(d.guide_candidates) == 2 + 12 and d.guide_candidates[:2] == [{}, FAST]
@@ -180,6 +217,8 @@ def test_guide_search_is_deterministic():
     (dict(guide_start=True, guide_search_range=[2.0, 1.0]), r"guide_search_range = \[2.0, 1.0\] is invalid"),
     (dict(guide_start=True, guide_search_range=[0.0, 1.0]), r"guide_search_range = \[0.0, 1.0\] is invalid"),
     (dict(guide_start=True, guide_search_range=[1.0]), r"guide_search_range = \[1.0\] is invalid"),
+    (dict(guide_start=True, guide_search_base={"glide": 0.3}), "guide_search_base = .* needs guide_search > 0"),
+    (dict(guide_start=True, guide_search=8, guide_search_base={"glide": -0.3}), r"guide_search_base.glide = -0.3 is invalid"),
 ])
 def test_guide_search_config_errors(kw, message):
     with pytest.raises(ConfigError, match=message):
@@ -201,6 +240,13 @@ def test_guide_refine_only_raises_each_rows_best_and_is_batch_independent():
         one = refined.guide_starts(X[i:i + 1], L[:1])
         for j in range(2):
             np.testing.assert_array_equal(one[j][0], b[j][i])
+
+
+def test_guide_search_base_with_an_unknown_gain_fails_at_bind():
+    env, V = env_and_v("drone")
+    d = esrl.make("deriver", "rspd", guide_start=True, guide_search=8, guide_search_base={"glid": 0.3})
+    with pytest.raises(ConfigError, match=r"guide_search_base has unknown gains \['glid'\].*valid: \[.*'glide'"):
+        d.bind(env, V)
 
 
 def test_guide_refine_needs_the_search():

@@ -83,6 +83,28 @@ def test_drone_guide_gains_per_row_equal_one_call_per_row():
     assert np.abs(U - env.guide_action(X)).max() > 1e-3  # the gains are used
 
 
+def test_drone_guide_glide_and_full_thrust_by_hand():
+    """glide raises the height target by glide x the horizontal distance to the goal; full_thrust
+    blends the thrust from the projection a . up (the default) to the norm |a|. Level and at rest,
+    so the velocities vanish and up = e_z: T = m a_z, or m |a| with full_thrust = 1."""
+    env = drone()
+    c, G = env.config, env.GUIDE
+    x = np.zeros((1, 12))
+    x[0, :3] = [0.0, -1.0, 0.5]  # the goal is [1, 1, 0]: e = (1, 2, -0.5)
+    e_xy = np.array([1.0, 2.0])
+    a_xy = G["kp_xy"] * e_xy * min(1.0, G["a_xy_max"] / (G["kp_xy"] * np.linalg.norm(e_xy)))
+    for glide in (0.0, 0.4):
+        a_z = G["kp_z"] * (-0.5 + glide * np.sqrt(5.0)) + c.g
+        T = env.guide_action(x, gains={"glide": glide})[0, 0]
+        np.testing.assert_allclose(T, c.m * a_z, rtol=1e-12)
+        T_full = env.guide_action(x, gains={"glide": glide, "full_thrust": 1.0})[0, 0]
+        np.testing.assert_allclose(T_full, c.m * np.sqrt(a_xy @ a_xy + a_z ** 2), rtol=1e-12)
+        T_half = env.guide_action(x, gains={"glide": glide, "full_thrust": 0.5})[0, 0]
+        np.testing.assert_allclose(T_half, (T + T_full) / 2, rtol=1e-12)
+    # the defaults are 0: the guide of every earlier result (and of the trajectory optimiser's starts)
+    assert G["glide"] == 0.0 and G["full_thrust"] == 0.0
+
+
 def test_policy_start_first_for_guided_env_only():
     env = drone()
     p = Problem(env, 20)
