@@ -360,7 +360,11 @@ class Drone(Env):
 
     # --- a stabilising guide controller (initial guesses of the trajectory optimiser) ----------
     #: gains of ``guide_action``: position / velocity (horizontal, vertical), attitude, rate loops
-    #: (rates up to 10 rad/s: the Table 5.6 preset does not constrain them, see TrajOptConfig)
+    #: (rates up to 10 rad/s: the Table 5.6 preset does not constrain them, see TrajOptConfig),
+    #: and two shapes that are off at 0: ``glide`` (the height target rises by glide x the
+    #: horizontal distance to the goal) and ``full_thrust`` (the thrust blends from the projection
+    #: of the desired acceleration on the body axis to its norm). RSPD's guide starts use them to
+    #: recover a drone that starts tilted near the ground (docs/benchmarks.md, session 19)
     GUIDE = dict(kp_xy=3.0, kd_xy=3.0, kp_z=3.0, kd_z=4.0, a_xy_max=6.0, k_att=8.0, eul_rate_max=10.0,
                  pqr_max=10.0, k_rate=25.0, glide=0.0, full_thrust=0.0)
 
