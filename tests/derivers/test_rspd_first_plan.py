@@ -268,3 +268,27 @@ def test_search_drone_preset_composes_into_a_valid_run():
     d.bind(env, V)
     assert len(d.guide_candidates) == 3 + 1024
     assert c.tag == "table5_7_search"
+
+
+def test_recovery_drone_preset_adds_the_ground_recovery_start():
+    """experiment=table5_7_recovery: table5_7_search with a fourth fixed guide start that climbs
+    (glide) with attitude loops fast enough to reach the moment bounds."""
+    from esrl.pipeline import prepare
+
+    c = compose_experiment("table5_7_recovery")
+    cfg = prepare(c).deriver.config
+    assert cfg.guide_gains[:3] == compose_experiment("table5_7_search").deriver.guide_gains
+    rec = cfg.guide_gains[3]
+    assert rec["glide"] == 0.2 and rec["k_rate"] == 200.0 and cfg.guide_search == 1024
+    env, _ = env_and_v("drone")
+    # independently of V: from 1 cm above the ground, tilted and sinking (evaluation state 46 of
+    # Table 5.7), the env's own guide hits the ground within 5 steps; the recovery start does not
+    x = np.array([[-0.957, 1.452, 0.011, 0.658, 0.927, -0.867, 0.28, 1.928, -0.794, 0.299, -0.224, -0.153]])
+    for gains, crashes in (({}, True), (rec, False)):
+        z = [x[0, 2]]
+        xs = x.copy()
+        for _ in range(20):
+            xs = env.step(xs, env.guide_action(xs, gains=dict(gains)))
+            z.append(xs[0, 2])
+        assert (min(z) <= 0.0) == crashes, (gains, min(z))
+    assert c.tag == "table5_7_recovery"
