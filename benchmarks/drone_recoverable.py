@@ -14,6 +14,9 @@ stay smooth. Printed per state:
   17, body rates up to 170 rad/s); the fine integration tells those apart;
 - the largest body rate of the plan.
 
+With ``--substeps k`` the search itself integrates with dt / k, so that it cannot exploit the
+coarse step (slower by k).
+
 A negative best height means no plan found avoids the ground: numerical evidence (a local
 search from many starts), not a proof. The evaluation states are the run's (``eval.*``).
 """
@@ -61,13 +64,13 @@ def soft_min(zs: np.ndarray, sharpness: float = 300.0) -> np.ndarray:
     return m - np.log(np.exp(-sharpness * (zs - m)).sum(axis=0)) / sharpness
 
 
-def best_plan(env, x0: np.ndarray, steps: int, starts: int, rng) -> np.ndarray:
+def best_plan(env, x0: np.ndarray, steps: int, starts: int, rng, substeps: int = 1, fine=None) -> np.ndarray:
     lo, hi = np.tile(env.action_low, steps), np.tile(env.action_high, steps)
     n = lo.size
 
     def f_and_grad(u, h=1e-6):  # central differences, all 2n + 1 plans in one batched rollout
         E = np.eye(n) * h
-        s = soft_min(heights(env, x0, np.concatenate([u[None], u + E, u - E]).reshape(-1, steps, 4)))
+        s = soft_min(heights(env, x0, np.concatenate([u[None], u + E, u - E]).reshape(-1, steps, 4), substeps, fine))
         return -s[0], -(s[1:n + 1] - s[n + 1:]) / (2 * h)
 
     guesses = [np.tile(np.r_[env.action_high[0], 0.0, 0.0, 0.0], steps)]
@@ -92,15 +95,19 @@ def main() -> None:
     ap.add_argument("--states", default="8,17,46", help="evaluation state indices, comma-separated")
     ap.add_argument("--steps", type=int, default=40)
     ap.add_argument("--starts", type=int, default=12)
+    ap.add_argument("--substeps", type=int, default=1,
+                    help="optimise on RK4 with dt / substeps (1 = the benchmark's own step; 10 cannot "
+                         "exploit the coarse step's errors at high rates)")
     ap.add_argument("overrides", nargs="*", help="config overrides (default: experiment=table5_7, its 50 states)")
     a = ap.parse_args()
     p = pipeline.prepare(compose(["experiment=table5_7", *a.overrides]))
     env = p.env
     fine = env.__class__(dataclasses.replace(env.config, dt=env.config.dt / 100))
+    search = env.__class__(dataclasses.replace(env.config, dt=env.config.dt / a.substeps))
     rng = np.random.default_rng(0)
     for i in (int(s) for s in a.states.split(",")):
         x0 = p.x0[i]
-        U = best_plan(env, x0, a.steps, a.starts, rng)
+        U = best_plan(env, x0, a.steps, a.starts, rng, a.substeps, search)
         z = heights(env, x0, U[None])[:, 0]
         z_fine = heights(env, x0, U[None], substeps=100, fine=fine)[:, 0]
         x = x0[None].copy()
