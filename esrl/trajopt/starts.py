@@ -197,12 +197,14 @@ def lqr_rollouts(env, problem, x0s: np.ndarray, N: int, Us=None, kernel: str | N
 
 def policy_rollout(env, problem, x0: np.ndarray, N: int, rng: np.random.Generator | None = None) -> np.ndarray:
     """(N, m) controls of ``env.guide_action`` in closed loop from x0 on the problem's step; with
-    ``rng``, every gain of the guide (``env.GUIDE``) scaled by a random factor in [e^-0.5, e^0.5]
-    (the ``policy`` kind of the cycled starts: a perturbed guide for retries)."""
+    ``rng``, every nonzero gain of the guide (``env.GUIDE``) scaled by a random factor in
+    [e^-0.5, e^0.5] (the ``policy`` kind of the cycled starts: a perturbed guide for retries). The
+    zero gains (the drone's glide and full_thrust, off) stay off and draw nothing from ``rng``, so
+    the starts after this one are the same as before those gains existed."""
     gains = None
     if rng is not None:
         base = dict(getattr(env, "GUIDE", {}))
-        gains = {k: v * float(np.exp(rng.uniform(-0.5, 0.5))) for k, v in base.items()}
+        gains = {k: v * float(np.exp(rng.uniform(-0.5, 0.5))) for k, v in base.items() if v != 0}
     x = np.asarray(x0, dtype=np.float64).reshape(1, -1)
     U = np.empty((N, problem.m))
     for k in range(N):

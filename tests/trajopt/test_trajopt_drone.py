@@ -105,6 +105,27 @@ def test_drone_guide_glide_and_full_thrust_by_hand():
     assert G["glide"] == 0.0 and G["full_thrust"] == 0.0
 
 
+def test_perturbed_guide_draws_one_factor_per_nonzero_gain():
+    """The retries' perturbed guide scales the nonzero gains only: the zero ones (glide,
+    full_thrust) stay off and draw nothing, so the random starts after it do not move."""
+    from esrl.trajopt.starts import policy_rollout
+
+    env = drone()
+    p = Problem(env, 5)
+    x0 = np.r_[0.0, 0.0, 1.0, np.zeros(9)]
+    rng = np.random.default_rng(7)
+    U = policy_rollout(env, p, x0, 5, rng)
+    nonzero = [k for k, v in env.GUIDE.items() if v != 0]
+    ref = np.random.default_rng(7)
+    gains = {k: env.GUIDE[k] * float(np.exp(ref.uniform(-0.5, 0.5))) for k in nonzero}
+    assert rng.uniform() == ref.uniform()  # the same number of draws
+    x = x0[None].copy()
+    for k in range(5):  # independently: the guide with those gains in closed loop
+        u = np.clip(env.guide_action(x, gains=gains), p.u_low, p.u_high)
+        np.testing.assert_array_equal(U[k], u[0])
+        x = p.step(x, u)
+
+
 def test_policy_start_first_for_guided_env_only():
     env = drone()
     p = Problem(env, 20)
