@@ -30,10 +30,6 @@ from scipy.optimize import minimize
 
 from esrl import pipeline
 
-RECOVERY = dict(glide=0.2, k_att=64.0, eul_rate_max=80.0, pqr_max=80.0, k_rate=200.0, kp_z=24.0, kd_z=32.0,
-                kp_xy=9.0, kd_xy=9.0)
-
-
 def compose(overrides: list[str]):
     from hydra import compose as hydra_compose
     from hydra import initialize_config_module
@@ -47,16 +43,16 @@ def compose(overrides: list[str]):
         return hydra_compose("config", overrides=overrides)
 
 
-def heights(env, x0: np.ndarray, U: np.ndarray, substeps: int = 1, fine=None) -> np.ndarray:
-    """(steps, B) heights after each step of the plans U (B, steps, 4) from x0, without the freeze."""
-    step_env = fine if fine is not None else env
+def rollout(env, x0: np.ndarray, U: np.ndarray, substeps: int = 1) -> np.ndarray:
+    """(steps + 1, B, n) states of the plans U (B, steps, m) from x0 on env's RK4 step, each action
+    held for ``substeps`` steps of env (an env with dt / substeps), without the crash freeze."""
     x = np.repeat(x0[None], len(U), axis=0)
-    zs = []
+    xs = [x]
     for k in range(U.shape[1]):
         for _ in range(substeps):
-            x = step_env.integrate(x, U[:, k])
-        zs.append(x[:, 2])
-    return np.array(zs)
+            x = env.integrate(x, U[:, k])
+        xs.append(x)
+    return np.array(xs)
 
 
 def soft_min(zs: np.ndarray, sharpness: float = 300.0) -> np.ndarray:
@@ -64,19 +60,23 @@ def soft_min(zs: np.ndarray, sharpness: float = 300.0) -> np.ndarray:
     return m - np.log(np.exp(-sharpness * (zs - m)).sum(axis=0)) / sharpness
 
 
-def best_plan(env, x0: np.ndarray, steps: int, starts: int, rng, substeps: int = 1, fine=None) -> np.ndarray:
+def best_plan(env, search, substeps: int, x0: np.ndarray, steps: int, starts: int, recovery: dict,
+              rng) -> np.ndarray:
+    """The plan (steps, m) of highest soft-min height found, judged on ``search`` (env with dt /
+    substeps); the starts: full thrust, the ``recovery`` guide in closed loop, random plans."""
     lo, hi = np.tile(env.action_low, steps), np.tile(env.action_high, steps)
     n = lo.size
 
     def f_and_grad(u, h=1e-6):  # central differences, all 2n + 1 plans in one batched rollout
         E = np.eye(n) * h
-        s = soft_min(heights(env, x0, np.concatenate([u[None], u + E, u - E]).reshape(-1, steps, 4), substeps, fine))
+        U = np.concatenate([u[None], u + E, u - E]).reshape(-1, steps, env.n_actions)
+        s = soft_min(rollout(search, x0, U, substeps)[1:, :, 2])
         return -s[0], -(s[1:n + 1] - s[n + 1:]) / (2 * h)
 
     guesses = [np.tile(np.r_[env.action_high[0], 0.0, 0.0, 0.0], steps)]
     x, plan = x0[None].copy(), []
     for _ in range(steps):
-        u = np.clip(env.guide_action(x, gains=RECOVERY), env.action_low, env.action_high)
+        u = np.clip(env.guide_action(x, gains=recovery), env.action_low, env.action_high)
         plan.append(u[0])
         x = env.integrate(x, u)
     guesses.append(np.concatenate(plan))
@@ -87,7 +87,7 @@ def best_plan(env, x0: np.ndarray, steps: int, starts: int, rng, substeps: int =
                      options=dict(maxiter=300))
         if best is None or r.fun < best.fun:
             best = r
-    return best.x.reshape(steps, 4)
+    return best.x.reshape(steps, env.n_actions)
 
 
 def main() -> None:
@@ -98,26 +98,24 @@ def main() -> None:
     ap.add_argument("--substeps", type=int, default=1,
                     help="optimise on RK4 with dt / substeps (1 = the benchmark's own step; 10 cannot "
                          "exploit the coarse step's errors at high rates)")
-    ap.add_argument("overrides", nargs="*", help="config overrides (default: experiment=table5_7, its 50 states)")
+    ap.add_argument("overrides", nargs="*",
+                    help="config overrides (default: experiment=table5_7_recovery, its 50 states and its "
+                         "recovery guide gains, the last guide_gains entry)")
     a = ap.parse_args()
-    p = pipeline.prepare(compose(["experiment=table5_7", *a.overrides]))
+    p = pipeline.prepare(compose(["experiment=table5_7_recovery", *a.overrides]))
     env = p.env
+    recovery = dict(p.deriver.config.guide_gains[-1])
     fine = env.__class__(dataclasses.replace(env.config, dt=env.config.dt / 100))
     search = env.__class__(dataclasses.replace(env.config, dt=env.config.dt / a.substeps))
     rng = np.random.default_rng(0)
     for i in (int(s) for s in a.states.split(",")):
         x0 = p.x0[i]
-        U = best_plan(env, x0, a.steps, a.starts, rng, a.substeps, search)
-        z = heights(env, x0, U[None])[:, 0]
-        z_fine = heights(env, x0, U[None], substeps=100, fine=fine)[:, 0]
-        x = x0[None].copy()
-        rates = [np.abs(x[0, 9:12]).max()]
-        for k in range(a.steps):
-            x = env.integrate(x, U[k][None])
-            rates.append(np.abs(x[0, 9:12]).max())
+        U = best_plan(env, search, a.substeps, x0, a.steps, a.starts, recovery, rng)[None]
+        xs = rollout(env, x0, U)
+        z_fine = rollout(fine, x0, U, substeps=100)[1:, 0, 2]
         print(f"state {i}: z0 {x0[2]:.3f} m; best lowest height over {a.steps * env.config.dt:.2f} s: "
-              f"{z.min():+.4f} m (RK4, dt), {z_fine.min():+.4f} m (dt / 100); largest body rate "
-              f"{max(rates):.1f} rad/s", flush=True)
+              f"{xs[1:, 0, 2].min():+.4f} m (RK4, dt), {z_fine.min():+.4f} m (dt / 100); largest body rate "
+              f"{np.abs(xs[:, 0, 9:12]).max():.1f} rad/s", flush=True)
 
 
 if __name__ == "__main__":

@@ -511,8 +511,8 @@ class RSPDDeriver(Deriver):
                 if bad:
                     raise ConfigError(f"deriver=rspd: guide_gains has unknown gains {bad} for env={env.plugin_name}; "
                                       f"valid: {sorted(known)}")
-        bad = sorted(set(self.config.guide_search_base) - set(known or ()))
-        if self.config.guide_search and known is not None and bad:
+        bad = sorted(set(self.config.guide_search_base) - set(known)) if known is not None else []
+        if self.config.guide_search and bad:
             raise ConfigError(f"deriver=rspd: guide_search_base has unknown gains {bad} for env={env.plugin_name}; "
                               f"valid: {sorted(known)}")
         if self.config.guide_search and known is None:
@@ -551,7 +551,8 @@ class RSPDDeriver(Deriver):
             self._gain_names = sorted(env.GUIDE)
             self._gain_table = table = np.array([base[k] for k in self._gain_names], dtype=np.float64)
             # the columns the search scales (the refinement moves these only)
-            self._searched = np.array([k in searched_names(base) for k in self._gain_names])
+            searched = set(searched_names(base))
+            self._searched = np.array([k in searched for k in self._gain_names])
             # every candidate's full gain set, (G, d): the guide_gains entries first
             self._gain_values = np.array([[g.get(k, table[j]) for j, k in enumerate(self._gain_names)]
                                           for g in self.guide_candidates], dtype=np.float64)

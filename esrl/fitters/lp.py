@@ -262,9 +262,9 @@ class RowLP:
     #: the model) does not depend on machine load; the wall-clock ``time_limit`` is a safety net.
     WARM_ITERATION_LIMIT = 2500
     #: solvers tried (options, in this order) after a cold solve failed inside
-    #: :func:`robust_solves`: the dual
-    #: simplex with HiGHS' clean-up of the unscaled solution, the primal simplex, the interior-point
-    #: method (the clean-up on for all of them; no iteration cap, only the time limit)
+    #: :func:`robust_solves`: the dual simplex with HiGHS' clean-up of the unscaled solution, the
+    #: primal simplex, the interior-point method (the clean-up on for all of them; no iteration
+    #: cap, only the time limit)
     FALLBACKS = ({"simplex_unscaled_solution_strategy": 1},
                  {"simplex_unscaled_solution_strategy": 1, "simplex_strategy": 4},
                  {"simplex_unscaled_solution_strategy": 1, "solver": "ipm"})
