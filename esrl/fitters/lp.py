@@ -175,7 +175,17 @@ class _Robust(threading.local):
 
 _robust = _Robust()
 
-_time_limit_warned = False
+class _TimeLimitHits:
+    """Solves stopped by the wall clock: a count (for the fit's info) and whether the current fit
+    has already warned about one."""
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.count = 0
+        self.warned = False
+
+
+_time_limit = _TimeLimitHits()
 
 
 def check_iteration_limit(v) -> None:
@@ -186,19 +196,37 @@ def check_iteration_limit(v) -> None:
 
 
 def warn_time_limit(limit: float) -> None:
-    """Once per process: a solve stopped by wall clock, so this fit depends on machine speed."""
-    global _time_limit_warned
-    if not _time_limit_warned:
-        _time_limit_warned = True
-        log.warning("a HiGHS solve ran into its wall-clock limit (%.3g s) and counts as failed; from here "
-                    "the fit depends on machine load and is not reproducible bit for bit (raise the "
-                    "fitter's time_limit: the simplex iteration caps bound the solves)", limit)
+    """A solve stopped by wall clock, so this fit depends on machine speed: counted, and warned
+    once per fit (:func:`start_fit`; a process that never calls it warns once)."""
+    with _time_limit.lock:
+        _time_limit.count += 1
+        if _time_limit.warned:
+            return
+        _time_limit.warned = True
+    log.warning("a HiGHS solve ran into its wall-clock limit (%.3g s) and counts as failed; from here "
+                "the fit depends on machine load and is not reproducible bit for bit (raise the "
+                "fitter's time_limit: the simplex iteration caps bound the solves)", limit)
+
+
+def start_fit() -> int:
+    """Called at the start of a fit (SNGP): its first time-limited solve warns again (a worker
+    process of a sweep runs many fits). Returns the count so far, for :func:`time_limit_hits`."""
+    with _time_limit.lock:
+        _time_limit.warned = False
+        return _time_limit.count
+
+
+def time_limit_hits(since: int = 0) -> int:
+    """Solves stopped by the wall clock in this process since the count ``since``."""
+    with _time_limit.lock:
+        return _time_limit.count - since
 
 
 @contextmanager
 def robust_solves():
-    """Within this block a cold solve that fails numerically is retried with the primal simplex and
-    then the interior-point method. Too costly inside an evolution (a failed candidate is just
+    """Within this block a cold solve that fails numerically is retried on a fresh load of the LP,
+    then with the interior-point method, then with the dual and primal simplex and HiGHS'
+    clean-up (:attr:`RowLP.FALLBACKS`). Too costly inside an evolution (a failed candidate is just
     rejected there); meant for final refits, whose failure would lose the evolved model."""
     before = _robust.active
     _robust.active = True
@@ -262,13 +290,23 @@ class RowLP:
     #: the model) does not depend on machine load; the wall-clock ``time_limit`` is a safety net.
     WARM_ITERATION_LIMIT = 2500
     #: solvers tried (options, in this order) after a cold solve failed inside
-    #: :func:`robust_solves`: the dual simplex with HiGHS' clean-up of the unscaled solution, the
-    #: primal simplex, the interior-point method (the clean-up on for all of them; no iteration
-    #: cap, only the time limit)
-    FALLBACKS = ({"simplex_unscaled_solution_strategy": 1},
-                 {"simplex_unscaled_solution_strategy": 1, "simplex_strategy": 4},
-                 {"simplex_unscaled_solution_strategy": 1, "solver": "ipm"})
-    DEFAULTS = {"simplex_strategy": 1, "solver": "choose", **OPTIONS}
+    #: :func:`robust_solves`, each on a fresh load of the LP (HiGHS computes its scaling when a
+    #: model is passed, and keeps it while rows are replaced: after many replacements a cold solve
+    #: can end "optimal" in the stale scaling with a 1e-5 violation unscaled, i.e. "unknown"):
+    #: 1. the same dual simplex, which then solves it (the drone sweep's job 7: 1,219 iterations,
+    #:    0.6 s); 2. the interior-point method with crossover; 3. the dual simplex with HiGHS'
+    #: clean-up of the unscaled solution; 4. the primal simplex with it. The clean-up can crawl at
+    #: a few iterations per second on these LPs (job 7: two 60 s time limits per pruning trial,
+    #: 14 min in all, when it came first), so it comes last. The fallbacks have no iteration cap of
+    #: the fitter's (they must find the optimum a capped solve missed), but fixed ones of their own
+    #: (``FALLBACK_ITERATIONS``), so that which fallback succeeds does not depend on machine load
+    FALLBACKS = ({},
+                 {"simplex_unscaled_solution_strategy": 1, "solver": "ipm"},
+                 {"simplex_unscaled_solution_strategy": 1},
+                 {"simplex_unscaled_solution_strategy": 1, "simplex_strategy": 4})
+    #: the fallbacks' caps: simplex iterations (also of the crossover), interior-point iterations
+    FALLBACK_ITERATIONS = {"simplex_iteration_limit": 50_000, "ipm_iteration_limit": 500}
+    DEFAULTS = {"simplex_strategy": 1, "solver": "choose", "ipm_iteration_limit": highspy.kHighsIInf, **OPTIONS}
 
     def build(self, A: np.ndarray, cost, lo, hi) -> None:
         """(Re)load the whole LP; the next solve is cold."""
@@ -332,18 +370,26 @@ class RowLP:
         self.has_basis = True
         return True
 
-    def _run(self, warm: bool, capped: bool = True) -> None:
+    def _run(self, warm: bool, cap: int | None = None) -> None:
+        """One HiGHS run: warm = the warm start's iteration cap, else ``cap`` (None: the
+        fitter's cold cap)."""
         # HiGHS' time_limit counts the total run time of the Highs object, not of one run: a
         # model re-solved thousands of times (SNGP) would hit it for good after time_limit
         # seconds in all. Move the limit forward before every run.
         h = self.h
         limit = self.time_limit if self.time_limit is not None and np.isfinite(self.time_limit) else np.inf
         h.setOptionValue("time_limit", float(h.getRunTime() + limit) if np.isfinite(limit) else INF)
-        cold_cap = highspy.kHighsIInf if self.iteration_limit is None or not capped else int(self.iteration_limit)
-        h.setOptionValue("simplex_iteration_limit", self.WARM_ITERATION_LIMIT if warm else cold_cap)
+        if cap is None:
+            cap = highspy.kHighsIInf if self.iteration_limit is None else int(self.iteration_limit)
+        h.setOptionValue("simplex_iteration_limit", self.WARM_ITERATION_LIMIT if warm else cap)
         h.run()
         if h.getModelStatus() == Status.kTimeLimit:
             warn_time_limit(limit)
+
+    def _reload(self) -> None:
+        """Pass the current LP to HiGHS again: a cold start with freshly computed scaling."""
+        self.h.passModel(self.h.getLp())
+        self.has_basis = False
 
     def solve(self) -> LPSolution:
         h = self.h
@@ -359,16 +405,17 @@ class RowLP:
             warm = False
         if _robust.active and status not in SETTLED:
             # a cold dual simplex that ended in numerical trouble (HiGHS: "unknown", a cap): each
-            # fallback gets one try
+            # fallback gets one try, on a fresh load of the LP
             for options in self.FALLBACKS:
-                log.debug("cold HiGHS solve ended with %s; retrying with %s", status_text(status), options)
-                h.clearSolver()
+                log.debug("cold HiGHS solve ended with %s; retrying with %s", status_text(status), options or "a reload")
+                self._reload()
                 for option, value in options.items():
                     h.setOptionValue(option, value)
+                h.setOptionValue("ipm_iteration_limit", self.FALLBACK_ITERATIONS["ipm_iteration_limit"])
                 try:
-                    self._run(False, capped=False)
+                    self._run(False, cap=self.FALLBACK_ITERATIONS["simplex_iteration_limit"])
                 finally:
-                    for option in options:
+                    for option in (*options, "ipm_iteration_limit"):
                         h.setOptionValue(option, self.DEFAULTS[option])
                 status = h.getModelStatus()
                 if status in SETTLED:

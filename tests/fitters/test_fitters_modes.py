@@ -552,22 +552,25 @@ def test_warm_solves_have_no_wall_clock_cap_of_their_own():
     assert h.getOptionValue("simplex_iteration_limit")[1] == RowLP.WARM_ITERATION_LIMIT
 
 
-def test_a_solve_stopped_by_the_clock_fails_and_warns(monkeypatch, caplog):
+def test_a_solve_stopped_by_the_clock_fails_and_warns(caplog):
     # The wall-clock limit is only a safety net; when it does stop a solve, the fit depends on
-    # machine load from there, and the user is told so (once per process).
+    # machine load from there, and the user is told so: once per fit (a sweep's worker process
+    # runs many fits, each of which must warn), with every stopped solve counted.
     import logging
 
     from esrl.fitters import lp
 
-    monkeypatch.setattr(lp, "_time_limit_warned", False)
     data, feats, *_ = random_problem(9, N=60, q=4, K=30)
     f = cold_modeabc(data, time_limit=1e-9)
     with caplog.at_level(logging.WARNING, logger="esrl.fitters.lp"):
-        r = f.fit(feats(f.needs))
-        f.fit(feats(f.needs))
+        for _fit in range(2):
+            since = lp.start_fit()
+            r = f.fit(feats(f.needs))
+            f.fit(feats(f.needs))
+            assert lp.time_limit_hits(since) == 2
     assert not r.feasible and r.fitness == np.inf and "kTimeLimit" in r.reason
     warned = [m for m in caplog.messages if "not reproducible" in m]
-    assert len(warned) == 1 and "1e-09 s" in warned[0]
+    assert len(warned) == 2 and "1e-09 s" in warned[0]
 
 
 def test_final_refits_fall_back_past_the_iteration_cap():
@@ -586,3 +589,31 @@ def test_final_refits_fall_back_past_the_iteration_cap():
     assert r.feasible and r.fitness == pytest.approx(ok.fitness, rel=1e-9)
     np.testing.assert_allclose(r.coef, ok.coef, rtol=1e-6, atol=1e-9)
     assert not capped.fit(F).feasible  # and the cap holds again outside
+
+
+def test_final_refit_fallbacks_start_from_a_fresh_load_and_have_caps_of_their_own(monkeypatch):
+    # A failed cold solve in robust mode is retried on a fresh load of the LP first (the scaling
+    # HiGHS computed when the model was passed goes stale as rows are replaced); every fallback
+    # has a fixed iteration cap, so which one succeeds does not depend on machine speed.
+    from esrl.fitters.lp import RowLP, robust_solves
+
+    data, feats, *_ = random_problem(10, N=60, q=4, K=30)
+    F = feats(cold_modeabc(data).needs)
+    ok = cold_modeabc(data, iteration_limit=None).fit(F)
+    reloads = []
+    real = RowLP._reload
+    monkeypatch.setattr(RowLP, "_reload", lambda self: (reloads.append(1), real(self)))
+    capped = cold_modeabc(data, iteration_limit=1)
+    with robust_solves():
+        r = capped.fit(F)
+    assert r.feasible and r.fitness == pytest.approx(ok.fitness, rel=1e-9)
+    assert len(reloads) == 1  # the first fallback (the same solver, reloaded) solved it
+    # with one iteration per fallback (and per interior-point run) every fallback fails, quickly
+    monkeypatch.setattr(RowLP, "FALLBACK_ITERATIONS", {"simplex_iteration_limit": 1, "ipm_iteration_limit": 1})
+    reloads.clear()
+    with robust_solves():
+        r = capped.fit(F)
+    assert not r.feasible and len(reloads) == len(RowLP.FALLBACKS)
+    h = capped.models.get(4)[0].h  # and the options are the fitter's own again afterwards
+    assert h.getOptionValue("ipm_iteration_limit")[1] == RowLP.DEFAULTS["ipm_iteration_limit"]
+    assert h.getOptionValue("solver")[1] == "choose"

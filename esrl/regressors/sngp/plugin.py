@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from esrl.fitters.lp import robust_solves
+from esrl.fitters.lp import robust_solves, start_fit, time_limit_hits
 from esrl.models.functions import available as available_functions
 from esrl.models.functions import function_set
 from esrl.registry import ConfigError, register
@@ -351,6 +351,7 @@ class SNGPRegressor(Regressor):
     def _fit(self, data, fitter, seed, warm_start, variable_names) -> RegressionResult:
         cfg = self.config
         t0 = time.time()
+        hits0 = start_fit()
         check = getattr(self, "_check", None)
         if cfg.select == "closed_loop" and check is None:
             raise ConfigError("regressor.select = closed_loop needs the closed-loop check of the pipeline "
@@ -410,6 +411,8 @@ class SNGPRegressor(Regressor):
             info["validation_success"] = scores[k]["success"]
             info["validation_mean_return"] = scores[k]["mean_return"]
         info["runtime_s"] = time.time() - t0
+        # LP solves stopped by the wall clock (0 = the fit did not depend on machine speed)
+        info["time_limited_solves"] = time_limit_hits(hits0)
         log.info("sngp done: fitness %.6g, %d features, complexity %d, %d generations in %.1f s%s",
                  best["fitness"], info["features"], info["complexity"], info["generations"], info["runtime_s"],
                  f" (restart {k + 1} of {len(runs)})" if len(runs) > 1 else "")
