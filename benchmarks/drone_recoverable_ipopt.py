@@ -12,9 +12,11 @@ so that "no plan avoids the ground" does not rest on one local search:
           z_k >= s  (k = 1 .. N),   u_k in the action box
 
 Multiple shooting with N = steps x substeps intervals. The actions may change every dt /
-substeps, ten times as often as the benchmark's zero-order hold allows (``--substeps 10``): a
-relaxation, so a best s < 0 here says even more firmly that no benchmark plan avoids the
-ground within steps x dt seconds. The crash freeze is left out (the heights stay smooth).
+substeps, more often than the benchmark's zero-order hold allows: a relaxation, so a best s < 0
+here says even more firmly that no benchmark plan avoids the ground within steps x dt seconds.
+``--hold`` holds each action for dt instead (the benchmark's own plans, integrated finely). The
+crash freeze is left out (the heights stay smooth). The window must reach past the lowest point:
+a window that ends while the drone is still falling can only say "stays up so far".
 
 IPOPT is local, so it starts from several plans: full thrust, zero thrust, the recovery guide of
 experiment=table5_7_recovery in closed loop, and random plans (states from their rollouts).
@@ -57,20 +59,22 @@ def rk4(f, x, u, h):
     return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
-def build_nlp(env, f, x0: np.ndarray, n: int, h: float):
-    """The NLP of the module docstring (casadi Opti), its variables and the solver set up."""
+def build_nlp(env, f, x0: np.ndarray, n: int, h: float, hold: int = 1):
+    """The NLP of the module docstring (casadi Opti), its variables and the solver set up; each
+    action is held for ``hold`` of the n intervals."""
     import casadi as ca
 
     opti = ca.Opti()
     X = opti.variable(env.n_states, n + 1)
-    U = opti.variable(env.n_actions, n)
+    U = opti.variable(env.n_actions, n // hold)
     s = opti.variable()
     opti.minimize(-s)
     opti.subject_to(X[:, 0] == x0)
     xs, us = ca.SX.sym("x", env.n_states), ca.SX.sym("u", env.n_actions)
     step = ca.Function("step", [xs, us], [rk4(f, xs, us, h)])
     for k in range(n):
-        opti.subject_to(X[:, k + 1] == step(X[:, k], U[:, k]))
+        opti.subject_to(X[:, k + 1] == step(X[:, k], U[:, k // hold]))
+    for k in range(n // hold):
         opti.subject_to(opti.bounded(env.action_low, U[:, k], env.action_high))
     opti.subject_to(X[2, 1:].T >= s)
     opti.solver("ipopt", {"print_time": False, "expand": True}, {"print_level": 0, "max_iter": 500, "tol": 1e-8,
@@ -101,6 +105,9 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=40, help="the window, in steps of the benchmark's dt")
     ap.add_argument("--substeps", type=int, default=10, help="RK4 intervals (and action changes) per dt")
     ap.add_argument("--starts", type=int, default=8)
+    ap.add_argument("--hold", action="store_true",
+                    help="hold each action for dt (the benchmark's zero-order hold) instead of letting it "
+                         "change every dt / substeps")
     ap.add_argument("overrides", nargs="*", help="config overrides (default: experiment=table5_7_recovery)")
     a = ap.parse_args()
     p = pipeline.prepare(compose(["experiment=table5_7_recovery", *a.overrides]))
@@ -113,18 +120,20 @@ def main() -> None:
     rng = np.random.default_rng(0)
     for i in (int(v) for v in a.states.split(",")):
         x0 = p.x0[i]
-        opti, X, U, s = build_nlp(env, f, x0, n, h)
+        hold = a.substeps if a.hold else 1
+        opti, X, U, s = build_nlp(env, f, x0, n, h, hold)
         best = -np.inf
         for name, plan in initial_plans(env, x0, n, a.substeps, a.starts, recovery, fine, rng):
+            plan = np.repeat(plan[::hold], hold, axis=0)  # (n, m), held
             xs = rollout(fine, x0, plan[None])[:, 0]
-            opti.set_initial(U, plan.T)
+            opti.set_initial(U, plan[::hold].T)
             opti.set_initial(X, xs.T)
             opti.set_initial(s, float(xs[1:, 2].min()))
             t0 = time.perf_counter()
             try:
                 sol = opti.solve()
                 status, val = "solved", float(sol.value(s))
-                U_opt = np.array(sol.value(U)).T
+                U_opt = np.repeat(np.array(sol.value(U)).reshape(env.n_actions, -1).T, hold, axis=0)
             except RuntimeError:
                 stats = opti.stats()
                 status, val, U_opt = stats.get("return_status", "failed"), np.nan, None
@@ -138,7 +147,7 @@ def main() -> None:
             print(f"state {i} start {name:>14}: {status:>22}  s {val:+.4f} m  (re-simulated at dt/"
                   f"{10 * a.substeps}: {check:+.4f} m)  {dt_s:.1f} s", flush=True)
         print(f"state {i}: z0 {x0[2]:.3f} m; best lowest height over {a.steps * env.config.dt:.2f} s: "
-              f"{best:+.4f} m ({'no plan found avoids the ground' if best < 0 else 'recoverable'})", flush=True)
+              f"{best:+.4f} m ({'no plan found avoids the ground' if best < 0 else 'stays up over this window'})", flush=True)
 
 
 if __name__ == "__main__":
