@@ -54,14 +54,15 @@ def reference_of(metrics: dict) -> np.ndarray | None:
         return R * O / 100.0
 
 
-def borrowed_metrics(job: Path, ref_job: Path) -> dict:
-    """The metrics of ``ref_job`` for an unfinished ``job``: only its per-trajectory reference
-    returns and statuses are used, so the two must share the env and the evaluation states."""
-    a, b = (OmegaConf.load(j / ".hydra/config.yaml") for j in (job, ref_job))
+def borrowed_metrics(job: Path, cfg, ref_job: Path) -> dict:
+    """The metrics of ``ref_job`` for ``job`` (evaluated with ``cfg``, its config with the
+    overrides): only its per-trajectory reference returns and statuses are used, so the two must
+    share the env and the evaluation states."""
+    b = OmegaConf.load(ref_job / ".hydra/config.yaml")
     for key in ("env", "eval"):
-        if OmegaConf.to_container(a[key], resolve=True) != OmegaConf.to_container(b[key], resolve=True):
-            raise SystemExit(f"--references {ref_job}: its {key} config differs from {job}'s, so its reference "
-                             f"returns are not for the same evaluation states")
+        if OmegaConf.to_container(cfg[key], resolve=True) != OmegaConf.to_container(b[key], resolve=True):
+            raise SystemExit(f"--references {ref_job}: its {key} config differs from {job}'s (with the overrides), "
+                             f"so its reference returns are not for the same evaluation states")
     ref = read_json(ref_job / "metrics.json")
     per = ref.get("per_trajectory", {})
     return {"per_trajectory": {k: per[k] for k in ("reference_return", "reference_status", "return",
@@ -73,12 +74,16 @@ def borrowed_metrics(job: Path, ref_job: Path) -> dict:
 def reevaluate(job: Path, out: Path, overrides: list[str], ref_job: Path | None = None) -> dict:
     cfg = OmegaConf.merge(OmegaConf.load(job / ".hydra/config.yaml"), OmegaConf.from_dotlist(overrides))
     p = pipeline.prepare(cfg)  # config errors surface here, before any simulation
-    if (job / "metrics.json").exists():
-        original = read_json(job / "metrics.json")
-    elif ref_job is not None:
-        original = borrowed_metrics(job, ref_job)
-    else:
+    original = read_json(job / "metrics.json") if (job / "metrics.json").exists() else None
+    if ref_job is not None:  # the given references win over the run's own
+        borrowed = borrowed_metrics(job, cfg, ref_job)
+        original = borrowed if original is None else {**original, **borrowed}
+    elif original is None:
         raise SystemExit(f"{job} has no metrics.json (an unfinished run): pass --references OTHER_JOB")
+    ref = reference_of(original)
+    if ref is not None and len(ref) != len(p.x0):  # checked before the (long) simulation
+        raise SystemExit(f"{job} has {len(ref)} reference returns for {len(p.x0)} evaluation states (e.g. a run "
+                         f"with eval.n_initial_states={len(ref)}): pass --references a finished run with these states")
     model = load_symbolic_v(job / "model.json")
     if not original.get("regression") and (job / "regression.json").exists():  # an unfinished run's fit details
         original["regression"] = read_json(job / "regression.json")
@@ -89,7 +94,7 @@ def reevaluate(job: Path, out: Path, overrides: list[str], ref_job: Path | None 
     sim = simulate(p.env, p.deriver, p.x0, p.n_steps, value_fn=model.value, batch_size=p.eval.batch_size)
     elapsed = time.perf_counter() - t0
     metrics = summarize(p.env, sim.states, sim.rewards, runtimes=sim.runtimes,
-                        reference_returns=reference_of(original), window=p.eval.success_steps,
+                        reference_returns=ref, window=p.eval.success_steps,
                         band=p.eval.success_band)
     for key in ("reference_status", "reference_return"):  # the same references as the original run
         if key in original.get("per_trajectory", {}):
@@ -110,7 +115,8 @@ def main() -> None:
     ap.add_argument("out", type=Path, help="where the re-evaluated runs go (one sub-directory a job)")
     ap.add_argument("overrides", nargs="*", help="dotlist overrides, e.g. deriver.model=rk4")
     ap.add_argument("--references", type=Path, default=None,
-                    help="a finished run whose reference returns serve runs without metrics.json")
+                    help="a finished run (the same env and evaluation states) whose reference returns are used: "
+                         "for runs without metrics.json, or evaluated on other states than their own")
     a = ap.parse_args()
     jobs = job_dirs(a.runs, need_metrics=a.references is None)
     if not jobs:

@@ -376,6 +376,23 @@ def test_reevaluate_reproduces_a_run_and_applies_overrides(esrl_cli, tmp_path):
     assert lent["per_trajectory"]["optimality_percent"] == orig["per_trajectory"]["optimality_percent"]
     assert lent["regression"]["horizon"] == orig["regression"]["horizon"]
 
+    # evaluated on other states than its own: refused before the simulation (nothing written),
+    # unless --references gives a finished run on those states; a fit-only run (one state) of the
+    # same seed then repeats the full run's numbers
+    more = subprocess.run([sys.executable, str(script), str(tmp_path / "sweep"), str(tmp_path / "m0"),
+                           "eval.n_initial_states=2"], capture_output=True, text=True)
+    assert more.returncode != 0 and "3 reference returns for 2 evaluation states" in more.stderr
+    assert not (tmp_path / "m0").exists()
+    one = tmp_path / "fitonly" / "0"
+    res = esrl_cli(*small, "eval.n_initial_states=1", "hydra.run.dir=" + str(one))
+    assert res.returncode == 0, res.stderr
+    p = subprocess.run([sys.executable, str(script), str(one.parent), str(tmp_path / "f1"), "eval.n_initial_states=3",
+                        "--references", str(run)], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    full = _metrics(tmp_path / "f1" / "0")
+    assert full["per_trajectory"]["return"] == orig["per_trajectory"]["return"]
+    assert full["per_trajectory"]["optimality_percent"] == orig["per_trajectory"]["optimality_percent"]
+
 
 def test_aggregate_on_policy_adds_optimal_trajectories_from_visited_states(esrl_cli, tmp_path):
     """benchmarks/aggregate_on_policy.py: the run's policy proposes states, the optimiser's
