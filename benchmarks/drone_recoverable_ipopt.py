@@ -82,7 +82,7 @@ def build_nlp(env, f, x0: np.ndarray, n: int, h: float, hold: int = 1):
     return opti, X, U, s
 
 
-def initial_plans(env, x0: np.ndarray, n: int, substeps: int, starts: int, recovery: dict, fine_env, rng):
+def initial_plans(env, x0: np.ndarray, n: int, starts: int, recovery: dict, fine_env, rng):
     """(name, actions (n, m)) of the starts: full thrust, zero thrust, the recovery guide in closed
     loop on the fine step, random plans."""
     m = env.n_actions
@@ -115,6 +115,7 @@ def main() -> None:
     recovery = dict(p.deriver.config.guide_gains[-1])
     h = env.config.dt / a.substeps
     fine = env.__class__(dataclasses.replace(env.config, dt=h))
+    finer = env.__class__(dataclasses.replace(env.config, dt=h / 10))  # to check IPOPT's plans
     f = casadi_dynamics(env)
     n = a.steps * a.substeps
     rng = np.random.default_rng(0)
@@ -123,7 +124,7 @@ def main() -> None:
         hold = a.substeps if a.hold else 1
         opti, X, U, s = build_nlp(env, f, x0, n, h, hold)
         best = -np.inf
-        for name, plan in initial_plans(env, x0, n, a.substeps, a.starts, recovery, fine, rng):
+        for name, plan in initial_plans(env, x0, n, a.starts, recovery, fine, rng):
             plan = np.repeat(plan[::hold], hold, axis=0)  # (n, m), held
             xs = rollout(fine, x0, plan[None])[:, 0]
             opti.set_initial(U, plan[::hold].T)
@@ -140,9 +141,8 @@ def main() -> None:
             dt_s = time.perf_counter() - t0
             check = np.nan
             if U_opt is not None:  # the plan re-simulated 10 x finer still, to check the NLP's answer
-                finer = env.__class__(dataclasses.replace(env.config, dt=h / 10))
                 check = float(rollout(finer, x0, U_opt[None], substeps=10)[1:, 0, 2].min())
-                if check == check:
+                if np.isfinite(check):
                     best = max(best, min(val, check))
             print(f"state {i} start {name:>14}: {status:>22}  s {val:+.4f} m  (re-simulated at dt/"
                   f"{10 * a.substeps}: {check:+.4f} m)  {dt_s:.1f} s", flush=True)

@@ -175,6 +175,7 @@ class _Robust(threading.local):
 
 _robust = _Robust()
 
+
 class _TimeLimitHits:
     """Solves stopped by the wall clock: a count (for the fit's info) and whether the current fit
     has already warned about one."""
